@@ -1,0 +1,12 @@
+"""sbgrasp: scale-balanced 6-DoF grasp detection and a simulated Diana-7 grasp-trial harness.
+
+Importing the package registers the gymnasium environments
+(``sbgrasp/IsolatedGrasp-v0`` and ``sbgrasp/ClutterGrasp-v0``); nothing heavy
+(pybullet, torch, open3d) is imported here.
+"""
+
+__version__ = "0.1.0"
+
+from sbgrasp.envs.registration import register_envs as _register_envs
+
+_register_envs()

@@ -1,0 +1,24 @@
+"""Registration of the sbgrasp gymnasium environments (cheap: no simulator import)."""
+
+from __future__ import annotations
+
+ENV_IDS = ("sbgrasp/IsolatedGrasp-v0", "sbgrasp/ClutterGrasp-v0")
+
+
+def register_envs() -> None:
+    """Register the environments with gymnasium once; safe to call repeatedly."""
+    try:
+        import gymnasium
+    except ImportError:  # gymnasium is a hard dependency; stay importable without it
+        return
+    registry = gymnasium.envs.registration.registry
+    if "sbgrasp/IsolatedGrasp-v0" not in registry:
+        gymnasium.register(
+            id="sbgrasp/IsolatedGrasp-v0",
+            entry_point="sbgrasp.envs.grasp_env:IsolatedGraspEnv",
+        )
+    if "sbgrasp/ClutterGrasp-v0" not in registry:
+        gymnasium.register(
+            id="sbgrasp/ClutterGrasp-v0",
+            entry_point="sbgrasp.envs.grasp_env:ClutterGraspEnv",
+        )

@@ -1,0 +1,232 @@
+"""Grasps in the GraspNet 17-float convention, used by every layer.
+
+Gripper frame (GraspNet): x = approach direction (into the object), y = closing
+direction (fingers at +-width/2 along y), z = finger "height" direction.
+A grasp row is 17 floats, in this order::
+
+    score, width [m], height [m], depth [m], rotation (3x3 row-major, 9),
+    translation (3) [m], object_id (-1 if none)
+
+The translation is the grasp point; the fingertips sit at x = depth in the
+grasp frame. Rotation columns are the gripper axes expressed in the frame the
+grasp is given in (camera or world).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+GRASP_ARRAY_LEN = 17
+MAX_WIDTH_M = 0.10
+GRASP_HEIGHT_M = 0.02
+DEPTH_BINS_M = (0.01, 0.02, 0.03, 0.04)
+NUM_VIEWS = 300
+NUM_ANGLES = 12
+
+# column slices of the 17-float row
+SCORE, WIDTH, HEIGHT, DEPTH = 0, 1, 2, 3
+ROT = slice(4, 13)
+TRANS = slice(13, 16)
+OBJECT_ID = 16
+
+
+class GraspFormatError(ValueError):
+    """A grasp (or grasp array) is malformed: wrong shape, non-finite, bad rotation or width."""
+
+
+@dataclass(frozen=True)
+class Grasp:
+    """One parallel-jaw grasp.
+
+    rotation: 3x3 matrix whose columns are the gripper x (approach), y (closing),
+    z axes in the reference frame; translation: grasp point in metres;
+    width: jaw opening in metres (0..0.10); depth: fingertip offset along x in metres.
+    """
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    width: float
+    depth: float = 0.02
+    score: float = 1.0
+    height: float = GRASP_HEIGHT_M
+    object_id: int = -1
+
+    @property
+    def approach(self) -> np.ndarray:
+        """Approach direction (gripper x axis) in the reference frame."""
+        return np.asarray(self.rotation)[:, 0]
+
+    @property
+    def closing(self) -> np.ndarray:
+        """Closing direction (gripper y axis) in the reference frame."""
+        return np.asarray(self.rotation)[:, 1]
+
+    def to_array(self) -> np.ndarray:
+        """The 17-float GraspNet row."""
+        row = np.zeros(GRASP_ARRAY_LEN, dtype=np.float64)
+        row[SCORE] = self.score
+        row[WIDTH] = self.width
+        row[HEIGHT] = self.height
+        row[DEPTH] = self.depth
+        row[ROT] = np.asarray(self.rotation, dtype=np.float64).reshape(9)
+        row[TRANS] = np.asarray(self.translation, dtype=np.float64).reshape(3)
+        row[OBJECT_ID] = self.object_id
+        return row
+
+    @classmethod
+    def from_array(cls, row: np.ndarray) -> "Grasp":
+        """Build a grasp from one 17-float row (validated)."""
+        row = validate_grasp_array(np.asarray(row, dtype=np.float64).reshape(1, -1))[0]
+        return cls(
+            rotation=row[ROT].reshape(3, 3).copy(),
+            translation=row[TRANS].copy(),
+            width=float(row[WIDTH]),
+            depth=float(row[DEPTH]),
+            score=float(row[SCORE]),
+            height=float(row[HEIGHT]),
+            object_id=int(row[OBJECT_ID]),
+        )
+
+    def pose(self) -> np.ndarray:
+        """4x4 homogeneous transform of the grasp frame in the reference frame."""
+        T = np.eye(4)
+        T[:3, :3] = self.rotation
+        T[:3, 3] = self.translation
+        return T
+
+    def transformed(self, T_new_ref: np.ndarray) -> "Grasp":
+        """The same grasp expressed in another frame (``T_new_ref`` maps ref -> new)."""
+        T = np.asarray(T_new_ref, dtype=np.float64)
+        return Grasp(
+            rotation=T[:3, :3] @ np.asarray(self.rotation),
+            translation=T[:3, :3] @ np.asarray(self.translation) + T[:3, 3],
+            width=self.width,
+            depth=self.depth,
+            score=self.score,
+            height=self.height,
+            object_id=self.object_id,
+        )
+
+
+def validate_grasp_array(
+    grasps: np.ndarray, *, rotation_tol: float = 1e-3, max_width_m: float = MAX_WIDTH_M
+) -> np.ndarray:
+    """Check an N x 17 GraspNet array and return it as float64.
+
+    Raises :class:`GraspFormatError` naming the first problem: wrong shape,
+    non-finite values, a rotation that is not orthonormal with det +1, a width
+    outside [0, max_width_m] or a negative depth.
+    """
+    arr = np.asarray(grasps, dtype=np.float64)
+    if arr.ndim == 1 and arr.shape[0] == GRASP_ARRAY_LEN:
+        arr = arr[None]
+    if arr.ndim != 2 or arr.shape[1] != GRASP_ARRAY_LEN:
+        raise GraspFormatError(
+            f"grasp array must have shape (N, {GRASP_ARRAY_LEN}) in the GraspNet format, got {arr.shape}"
+        )
+    if arr.shape[0] == 0:
+        return arr
+    bad = ~np.isfinite(arr).all(axis=1)
+    if bad.any():
+        raise GraspFormatError(f"grasp {int(np.argmax(bad))} has non-finite values")
+    R = arr[:, ROT].reshape(-1, 3, 3)
+    ortho_err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+    det = np.linalg.det(R)
+    bad = (ortho_err > rotation_tol) | (det < 0)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise GraspFormatError(
+            f"grasp {i}: rotation is not a proper rotation matrix "
+            f"(max |R^T R - I| = {ortho_err[i]:.3g}, det = {det[i]:.3g})"
+        )
+    w = arr[:, WIDTH]
+    bad = (w < 0) | (w > max_width_m + 1e-9)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise GraspFormatError(f"grasp {i}: width {w[i]:.4f} m is outside [0, {max_width_m}] m")
+    bad = arr[:, DEPTH] < 0
+    if bad.any():
+        raise GraspFormatError(f"grasp {int(np.argmax(bad))}: negative depth {arr[int(np.argmax(bad)), DEPTH]}")
+    return arr
+
+
+def sort_by_score(grasps: np.ndarray) -> np.ndarray:
+    """Return the N x 17 array sorted by descending score (stable)."""
+    arr = np.asarray(grasps)
+    if arr.shape[0] == 0:
+        return arr
+    return arr[np.argsort(-arr[:, SCORE], kind="stable")]
+
+
+def transform_grasp_array(grasps: np.ndarray, T_new_ref: np.ndarray) -> np.ndarray:
+    """Express an N x 17 grasp array in another frame (``T_new_ref`` maps ref -> new)."""
+    arr = np.array(grasps, dtype=np.float64, copy=True)
+    if arr.shape[0] == 0:
+        return arr
+    T = np.asarray(T_new_ref, dtype=np.float64)
+    R = arr[:, ROT].reshape(-1, 3, 3)
+    arr[:, ROT] = (T[:3, :3][None] @ R).reshape(-1, 9)
+    arr[:, TRANS] = arr[:, TRANS] @ T[:3, :3].T + T[:3, 3]
+    return arr
+
+
+def generate_views(n: int = NUM_VIEWS) -> np.ndarray:
+    """``n`` view directions on the unit sphere (GraspNet's Fibonacci lattice), shape (n, 3).
+
+    The approach direction of view i is ``-views[i]``.
+    """
+    phi = (np.sqrt(5.0) - 1.0) / 2.0
+    i = np.arange(n, dtype=np.float64)
+    z = (2.0 * i + 1.0) / n - 1.0
+    r = np.sqrt(np.clip(1.0 - z * z, 0.0, None))
+    return np.stack([r * np.cos(2 * np.pi * i * phi), r * np.sin(2 * np.pi * i * phi), z], axis=1)
+
+
+def rotation_from_approach(approach: np.ndarray, angle: np.ndarray | float = 0.0) -> np.ndarray:
+    """Grasp rotation(s) from approach vector(s) and in-plane angle(s) (GraspNet rule).
+
+    x = approach; y = normalize(-a_y, a_x, 0) (fallback (0, 1, 0)); z = x cross y;
+    R = [x y z] @ Rx(angle). Accepts (3,) or (N, 3) approaches; returns (3, 3) or (N, 3, 3).
+    """
+    a = np.asarray(approach, dtype=np.float64)
+    single = a.ndim == 1
+    a = np.atleast_2d(a)
+    x = a / np.linalg.norm(a, axis=1, keepdims=True)
+    y = np.stack([-x[:, 1], x[:, 0], np.zeros(len(x))], axis=1)
+    ny = np.linalg.norm(y, axis=1)
+    degenerate = ny < 1e-9
+    y[degenerate] = (0.0, 1.0, 0.0)
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    z = np.cross(x, y)
+    R0 = np.stack([x, y, z], axis=2)
+    t = np.broadcast_to(np.asarray(angle, dtype=np.float64), (len(x),))
+    c, s = np.cos(t), np.sin(t)
+    Rx = np.zeros((len(x), 3, 3))
+    Rx[:, 0, 0] = 1.0
+    Rx[:, 1, 1], Rx[:, 1, 2] = c, -s
+    Rx[:, 2, 1], Rx[:, 2, 2] = s, c
+    R = R0 @ Rx
+    return R[0] if single else R
+
+
+def width_class(width_m: np.ndarray | float) -> np.ndarray:
+    """Scale class of grasp widths: 0 = small (< 0.04 m), 1 = medium (< 0.07 m), 2 = large."""
+    w = np.asarray(width_m)
+    return np.where(w < 0.04, 0, np.where(w < 0.07, 1, 2))
+
+
+def save_grasps(path, grasps: np.ndarray) -> None:
+    """Write an N x 17 array as a GraspNet ``.npy`` file (float32, as graspnetAPI does)."""
+    arr = validate_grasp_array(grasps)
+    np.save(path, arr.astype(np.float32))
+
+
+def load_grasps(path) -> np.ndarray:
+    """Read and validate a GraspNet ``.npy`` grasp file; raises GraspFormatError on bad content."""
+    try:
+        arr = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise GraspFormatError(f"cannot read grasp file {path}: {exc}") from exc
+    return validate_grasp_array(arr, rotation_tol=1e-2)

@@ -1,0 +1,1 @@
+"""Everything that talks to PyBullet: world, cell (arm, gripper, camera), scenes, attempts."""
