@@ -3,9 +3,10 @@
 Frames follow Craig's modified DH convention: joint i frame =
 Rx(alpha_{i-1}) Tx(a_{i-1}) Rz(theta_i + offset_i) Tz(d_i). Lengths in metres,
 angles in radians. Frame 0 is the robot base (z up); frame 7 is the flange
-(z points out of the flange, down at q = 0).
+(its z axis points back into the wrist: the tool side is -z, so at q = 0,
+with the arm straight up, z points down and the tool up).
 
-The gripper frame is the GraspNet grasp frame: x = approach (= flange z),
+The gripper frame is the GraspNet grasp frame: x = approach (= flange -z),
 y = closing direction, z = x cross y. The ``tcp`` link sits on the gripper x axis
 ``TCP_FROM_FLANGE_M`` past the flange, 0.02 m behind the fingertips, i.e. it is
 the grasp frame of a grasp with depth 0.02 m. A grasp with depth d puts the tcp
@@ -57,11 +58,11 @@ GRIPPER_MASS_KG = 0.9
 FINGER_MASS_KG = 0.05
 PAD_FRICTION = 1.0
 
-# Rotation of the gripper frame in the flange frame: x_g = z_f, y_g = y_f, z_g = -x_f.
-R_FLANGE_GRIPPER = np.array([[0.0, 0.0, -1.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])
+# Rotation of the gripper frame in the flange frame: x_g = -z_f (out of the flange), y_g = y_f, z_g = x_f.
+R_FLANGE_GRIPPER = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 T_FLANGE_TCP = np.eye(4)
 T_FLANGE_TCP[:3, :3] = R_FLANGE_GRIPPER
-T_FLANGE_TCP[:3, 3] = (0.0, 0.0, TCP_FROM_FLANGE_M)
+T_FLANGE_TCP[:3, 3] = (0.0, 0.0, -TCP_FROM_FLANGE_M)
 
 
 def _rx(a: float) -> np.ndarray:
@@ -236,7 +237,7 @@ def _arm_link_shapes() -> list[list[_Shape]]:
                     link.append(_cylinder_between(to_local(p0 + dvec * r), to_local(p1 - dvec * r), r * 0.8))
         else:
             # flange disc: 0.090 m diameter, 0.036 m thick, ending at the flange face
-            link.append(_Shape("cylinder", (0.045, 0.036), (0.0, 0.0, -0.018), (0.0, 0.0, 0.0)))
+            link.append(_Shape("cylinder", (0.045, 0.036), (0.0, 0.0, 0.018), (0.0, 0.0, 0.0)))
         shapes.append(link)
     return shapes
 

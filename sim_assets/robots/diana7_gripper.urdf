@@ -51,8 +51,8 @@
     <inertial><origin xyz="0.000000 0.000000 0.000000" rpy="0 0 0"/><mass value="0.576000"/><inertia ixx="0.0009984" ixy="0" ixz="0" iyy="0.0009984" iyz="0" izz="0.0010368"/></inertial>
     <visual><origin xyz="0.000000 0.000000 0.000000" rpy="0.000000 0.000000 0.000000"/><geometry><cylinder radius="0.045000" length="0.090000"/></geometry><material name="link7_mat"><color rgba="0.92 0.92 0.95 1"/></material></visual>
     <collision><origin xyz="0.000000 0.000000 0.000000" rpy="0.000000 0.000000 0.000000"/><geometry><cylinder radius="0.045000" length="0.090000"/></geometry></collision>
-    <visual><origin xyz="0.000000 0.000000 -0.018000" rpy="0.000000 0.000000 0.000000"/><geometry><cylinder radius="0.045000" length="0.036000"/></geometry><material name="link7_mat"><color rgba="0.92 0.92 0.95 1"/></material></visual>
-    <collision><origin xyz="0.000000 0.000000 -0.018000" rpy="0.000000 0.000000 0.000000"/><geometry><cylinder radius="0.045000" length="0.036000"/></geometry></collision>
+    <visual><origin xyz="0.000000 0.000000 0.018000" rpy="0.000000 0.000000 0.000000"/><geometry><cylinder radius="0.045000" length="0.036000"/></geometry><material name="link7_mat"><color rgba="0.92 0.92 0.95 1"/></material></visual>
+    <collision><origin xyz="0.000000 0.000000 0.018000" rpy="0.000000 0.000000 0.000000"/><geometry><cylinder radius="0.045000" length="0.036000"/></geometry></collision>
   </link>
   <joint name="joint7" type="revolute"><parent link="link6"/><child link="link7"/><origin xyz="0.087000000 -0.116900000 -0.000000000" rpy="-1.570796327 -0.000000000 0.000000000"/><axis xyz="0 0 1"/><limit lower="-3.1241" upper="3.1241" effort="54.0" velocity="3.142"/><dynamics damping="0.5" friction="0.0"/></joint>
   <link name="flange">
@@ -68,7 +68,7 @@
     <visual><origin xyz="0.100000 0.000000 0.000000" rpy="0.000000 0.000000 0.000000"/><geometry><box size="0.020000 0.130000 0.040000"/></geometry><material name="gripper_mat"><color rgba="0.2 0.2 0.22 1"/></material></visual>
     <collision><origin xyz="0.100000 0.000000 0.000000" rpy="0.000000 0.000000 0.000000"/><geometry><box size="0.020000 0.130000 0.040000"/></geometry></collision>
   </link>
-  <joint name="gripper_mount" type="fixed"><parent link="flange"/><child link="gripper"/><origin xyz="0 0 0" rpy="-0.000000000 -1.570796327 0.000000000"/></joint>
+  <joint name="gripper_mount" type="fixed"><parent link="flange"/><child link="gripper"/><origin xyz="0 0 0" rpy="-0.000000000 1.570796327 0.000000000"/></joint>
   <link name="finger_left">
     <inertial><origin xyz="0.000000 0.005000 0.000000" rpy="0 0 0"/><mass value="0.050000"/><inertia ixx="2e-05" ixy="0" ixz="0" iyy="2e-05" iyz="0" izz="2e-05"/></inertial>
     <visual><origin xyz="0.000000 0.005000 0.000000" rpy="0.000000 0.000000 0.000000"/><geometry><box size="0.060000 0.010000 0.020000"/></geometry><material name="finger_left_mat"><color rgba="0.75 0.3 0.2 1"/></material></visual>

@@ -1,0 +1,312 @@
+"""One grasp attempt with the arm: grasp (world frame) -> motion -> outcome code.
+
+Sequence (all simulated, the arm is never teleported): joint-space move to a
+pre-grasp backed off along the approach, straight-line approach, force-controlled
+close, hold, straight lift, hold (optional shake), then a move over the drop bin
+and release. Contacts are monitored throughout. One outcome code per attempt:
+
+- ``success``: a (target) object stayed between both pads, lifted and held;
+- ``unreachable``: no joint-limit-respecting IK solution for the pre-grasp,
+  the approach line or the grasp pose;
+- ``collision``: the arm or the hand hit the table or the scene before closing;
+- ``empty``: the jaws closed on nothing;
+- ``slipped``: an object was gripped but lost during lift or hold;
+- ``wrong_object``: a different object than the requested target was lifted;
+- ``physics_error``: the simulation blew up (non-finite or runaway state).
+(``no_grasp`` — the detector gave nothing — is recorded by the caller.)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sbgrasp.assets import diana7
+from sbgrasp.grasp import Grasp
+from sbgrasp.sim import ik
+
+OUTCOMES = ("success", "no_grasp", "unreachable", "collision", "empty", "slipped", "wrong_object", "physics_error")
+
+
+@dataclass(frozen=True)
+class AttemptConfig:
+    """Attempt settings (metres, seconds, newtons). Saved with every result."""
+
+    pregrasp_distance_m: float = 0.10
+    approach_time_s: float = 0.4
+    approach_waypoints: int = 5
+    open_margin_m: float = 0.02
+    close_max_time_s: float = 0.7
+    hold_after_close_s: float = 0.25
+    lift_height_m: float = 0.12
+    lift_time_s: float = 0.5
+    hold_after_lift_s: float = 1.0
+    shake: bool = False
+    shake_amplitude_m: float = 0.05
+    shake_roll_rad: float = 0.3
+    drop_in_bin: bool = True
+    drop_height_m: float = 0.30
+    empty_opening_m: float = 0.001
+    pad_table_force_n: float = 10.0
+    pad_object_force_n: float = 40.0
+    lift_check_m: float = 0.05
+    runaway_speed_m_s: float = 20.0
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass
+class AttemptResult:
+    """Outcome of one attempt. ``lifted_object`` is the pybullet id of the held object (or None);
+    ``timings_s`` holds wall-clock seconds per phase; ``sim_time_s`` the simulated seconds."""
+
+    outcome: str
+    success: bool
+    lifted_object: int | None = None
+    touched_objects: list[int] = field(default_factory=list)
+    collided_with: str | None = None
+    detail: str = ""
+    timings_s: dict = field(default_factory=dict)
+    sim_time_s: float = 0.0
+    flipped: bool = False
+
+
+class _PhaseTimer:
+    def __init__(self):
+        self.t = time.perf_counter()
+        self.timings: dict[str, float] = {}
+
+    def mark(self, name: str) -> None:
+        now = time.perf_counter()
+        self.timings[name] = self.timings.get(name, 0.0) + now - self.t
+        self.t = now
+
+
+def _flip_about_approach(R: np.ndarray) -> np.ndarray:
+    """The same parallel-jaw grasp with the fingers swapped (rotation by pi about x)."""
+    return R @ np.diag([1.0, -1.0, -1.0])
+
+
+def plan_grasp(arm, grasp_world: Grasp, config: AttemptConfig, q_start: np.ndarray, rng: np.random.Generator):
+    """IK for pre-grasp, approach line and grasp; tries both finger assignments.
+
+    Returns (joint waypoints [q_pre, ..., q_grasp], flipped) or (None, reason).
+    """
+    best = None
+    for flipped in (False, True):
+        R = np.asarray(grasp_world.rotation)
+        if flipped:
+            R = _flip_about_approach(R)
+        T_grasp = diana7.tcp_target_from_grasp(R, grasp_world.translation, grasp_world.depth)
+        approach = R[:, 0]
+        path = []
+        seed = q_start
+        ok = True
+        n = config.approach_waypoints
+        for k in range(n + 1):
+            T = T_grasp.copy()
+            T[:3, 3] = T_grasp[:3, 3] - approach * config.pregrasp_distance_m * (1.0 - k / n)
+            res = arm.solve(T, seeds=[seed], rng=rng)
+            if not res.success:
+                ok = False
+                break
+            q = ik.wrap_to_seed(res.q, seed)
+            if k > 0 and np.max(np.abs(q - seed)) > 0.8:
+                # the approach line flipped the arm's posture: retry this waypoint from the previous one only
+                res2 = ik.solve_ik(arm.T_base_world @ T, seeds=[seed], config=ik.IKConfig(restarts=0))
+                if not res2.success or np.max(np.abs(res2.q - seed)) > 0.8:
+                    ok = False
+                    break
+                q = res2.q
+            path.append(q)
+            seed = q
+        if not ok:
+            continue
+        cost = float(np.max(np.abs(path[0] - q_start) / diana7.JOINT_MAX_VEL))
+        if best is None or cost < best[0]:
+            best = (cost, path, flipped)
+    if best is None:
+        return None, "no IK solution for the pre-grasp, approach or grasp pose within the joint limits"
+    return best[1], best[2]
+
+
+def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target: int | None = None,
+                  config: AttemptConfig | None = None, rng: np.random.Generator | None = None) -> AttemptResult:
+    """Run one attempt in ``cell`` for a grasp in the world frame.
+
+    ``scene_objects``: pybullet ids of the objects on the table; ``target``: the object
+    that must be lifted (None: any object counts). The arm starts wherever it is.
+    """
+    cfg = config or AttemptConfig()
+    rng = rng if rng is not None else np.random.default_rng(0)
+    world, arm, gripper = cell.world, cell.arm, cell.gripper
+    pb = world.pb
+    timer = _PhaseTimer()
+    sim0 = world.sim_time_s
+    robot = arm.body_id
+    pad_links = set(gripper.pad_links)
+
+    def result(outcome, **kw) -> AttemptResult:
+        timer.mark("other")
+        return AttemptResult(outcome=outcome, success=outcome == "success", timings_s=timer.timings,
+                             sim_time_s=world.sim_time_s - sim0, **kw)
+
+    q_start = arm.joint_positions()
+    path, info = plan_grasp(arm, grasp_world, cfg, q_start, rng)
+    timer.mark("ik")
+    if path is None:
+        return result("unreachable", detail=info)
+    flipped = bool(info)
+
+    collision: dict = {}
+
+    def check_free_motion() -> bool:
+        """Any robot contact with the table or an object during a free-space move is a collision."""
+        for c in pb.getContactPoints(bodyA=robot):
+            other = c[2]
+            if other == robot:
+                continue
+            collision["with"] = "table" if other == cell.table_id else ("bin" if other == cell.bin_id else f"object {other}")
+            return True
+        return False
+
+    def check_approach() -> bool:
+        for c in pb.getContactPoints(bodyA=robot):
+            other, link, force = c[2], c[3], c[9]
+            if other == robot:
+                continue
+            if link in pad_links:
+                if other == cell.table_id and force < cfg.pad_table_force_n:
+                    continue
+                if other in scene_objects and force < cfg.pad_object_force_n:
+                    continue
+            collision["with"] = "table" if other == cell.table_id else ("bin" if other == cell.bin_id else f"object {other}")
+            return True
+        return False
+
+    width_open = float(min(diana7.MAX_OPENING_M, grasp_world.width + cfg.open_margin_m))
+    gripper.command_open(width_open)
+    completed, _ = arm.move_to(path[0], on_step=check_free_motion)
+    timer.mark("motion")
+    if not completed:
+        _retreat(cell, cfg)
+        timer.mark("motion")
+        return result("collision", collided_with=collision.get("with"), detail="hit the scene on the way to the pre-grasp", flipped=flipped)
+    gripper.open_to(width_open, max_time_s=0.3)
+    seg = cfg.approach_time_s / max(1, len(path) - 1)
+    for q in path[1:]:
+        completed, _ = arm.move_to(q, duration_s=seg, on_step=check_approach, check_every=5)
+        if not completed:
+            break
+    timer.mark("motion")
+    if not completed:
+        _retreat(cell, cfg, back_to=path[0])
+        timer.mark("motion")
+        return result("collision", collided_with=collision.get("with"), detail="hit the scene during the approach", flipped=flipped)
+
+    gripper.close(max_time_s=cfg.close_max_time_s)
+    world.step(world.steps_for(cfg.hold_after_close_s))
+    touched = [b for b in scene_objects if any(gripper.pad_contacts(b))]
+    timer.mark("grip")
+    closed_to = gripper.opening()
+    if closed_to < cfg.empty_opening_m or not touched:
+        _lift(cell, cfg, path[-1])
+        _release_and_home(cell, cfg, over_bin=False)
+        timer.mark("lift")
+        return result("empty", detail=f"jaws closed to {closed_to * 1000:.1f} mm on nothing", flipped=flipped)
+    z_before = {b: world.body_pose(b)[0][2] for b in scene_objects}
+
+    _lift(cell, cfg, path[-1])
+    world.step(world.steps_for(cfg.hold_after_lift_s))
+    if cfg.shake:
+        _shake(cell, cfg)
+    timer.mark("lift")
+
+    if _physics_broken(cell, scene_objects, cfg):
+        return result("physics_error", detail="non-finite or runaway object state", flipped=flipped, touched_objects=touched)
+    held = [b for b in scene_objects
+            if gripper.is_gripping(b) and world.body_pose(b)[0][2] > z_before[b] + cfg.lift_check_m
+            and not pb.getContactPoints(b, cell.table_id)]
+    lifted = held[0] if held else None
+    if lifted is None:
+        _release_and_home(cell, cfg, over_bin=False)
+        timer.mark("motion")
+        return result("slipped", touched_objects=touched, detail="object lost during lift or hold", flipped=flipped)
+    if target is not None and target not in held:
+        _release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
+        timer.mark("motion")
+        return result("wrong_object", lifted_object=lifted, touched_objects=touched, flipped=flipped)
+    if target is not None:
+        lifted = target
+    _release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
+    timer.mark("motion")
+    return result("success", lifted_object=lifted, touched_objects=touched, flipped=flipped)
+
+
+def _lift(cell, cfg: AttemptConfig, q_grasp: np.ndarray) -> None:
+    """Straight lift of the tcp by ``lift_height_m`` along world z, orientation kept."""
+    arm = cell.arm
+    T = arm.fk_tcp_world(q_grasp)
+    waypoints = []
+    seed = q_grasp
+    for k in (1, 2, 3):
+        Tk = T.copy()
+        Tk[2, 3] += cfg.lift_height_m * k / 3
+        res = ik.solve_ik(arm.T_base_world @ Tk, seeds=[seed], config=ik.IKConfig(restarts=0))
+        if not res.success:
+            break
+        waypoints.append(res.q)
+        seed = res.q
+    if not waypoints:  # cannot lift straight: go straight up in joint space toward home
+        waypoints = [ik.DEFAULT_SEED]
+    for q in waypoints:
+        arm.move_to(q, duration_s=cfg.lift_time_s / len(waypoints))
+
+
+def _shake(cell, cfg: AttemptConfig) -> None:
+    arm = cell.arm
+    q0 = arm.joint_positions()
+    for sign in (1, -1):
+        q = q0.copy()
+        q[6] += sign * cfg.shake_roll_rad
+        arm.move_to(q, duration_s=0.2)
+    T = arm.fk_tcp_world(q0)
+    for dy in (cfg.shake_amplitude_m, -cfg.shake_amplitude_m, 0.0):
+        Tk = T.copy()
+        Tk[1, 3] += dy
+        res = ik.solve_ik(arm.T_base_world @ Tk, seeds=[q0], config=ik.IKConfig(restarts=0))
+        if res.success:
+            arm.move_to(res.q, duration_s=0.2)
+
+
+def _release_and_home(cell, cfg: AttemptConfig, over_bin: bool) -> None:
+    """Carry to the bin (optionally), open, and return to the home posture."""
+    arm, gripper = cell.arm, cell.gripper
+    if over_bin:
+        arm.move_to(cell.q_bin)
+        gripper.open_to(diana7.MAX_OPENING_M, max_time_s=0.3)
+        cell.world.step(cell.world.steps_for(0.2))
+    else:
+        gripper.open_to(diana7.MAX_OPENING_M, max_time_s=0.3)
+    arm.move_to(cell.q_home)
+
+
+def _retreat(cell, cfg: AttemptConfig, back_to: np.ndarray | None = None) -> None:
+    arm = cell.arm
+    if back_to is not None:
+        arm.move_to(back_to, duration_s=0.3)
+    arm.move_to(cell.q_home)
+
+
+def _physics_broken(cell, objects: list[int], cfg: AttemptConfig) -> bool:
+    pb = cell.world.pb
+    for b in objects:
+        pos, _ = pb.getBasePositionAndOrientation(b)
+        lin, _ = pb.getBaseVelocity(b)
+        if not np.all(np.isfinite(pos)) or np.linalg.norm(lin) > cfg.runaway_speed_m_s:
+            return True
+    return False

@@ -1,0 +1,148 @@
+"""The work cell: table, Diana-7 with the gripper, drop bin and the fixed depth camera.
+
+World frame: the robot base at the origin, z up, the table top at z = 0, the
+workspace centred 0.5 m in front of the base (+x). The arm parks over the drop
+bin (``q_home``), outside the camera's view, between attempts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sbgrasp import paths
+from sbgrasp.assets import diana7
+from sbgrasp.sim import ik
+from sbgrasp.sim.arm import Arm, ArmConfig
+from sbgrasp.sim.attempt import AttemptConfig
+from sbgrasp.sim.camera import Camera, CameraConfig
+from sbgrasp.sim.gripper import Gripper, GripperConfig
+from sbgrasp.sim.world import PhysicsConfig, World
+
+
+def default_physics() -> PhysicsConfig:
+    """The physics the harness uses; chosen by measurement (see README, "Physics settings")."""
+    return PhysicsConfig(dt_s=1.0 / 240.0, solver_iterations=100)
+
+
+@dataclass(frozen=True)
+class CellConfig:
+    """Everything that defines the cell; saved with every result.
+
+    workspace_centre_m / workspace_size_m: the table region (world frame, metres)
+    where scenes are built; park_tcp_m: where the tcp waits between attempts
+    (over the bin, out of the camera's view).
+    """
+
+    physics: PhysicsConfig = field(default_factory=default_physics)
+    arm: ArmConfig = field(default_factory=ArmConfig)
+    gripper: GripperConfig = field(default_factory=GripperConfig)
+    attempt: AttemptConfig = field(default_factory=AttemptConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    workspace_centre_m: tuple = (0.5, 0.0, diana7.TABLE_TOP_Z_M)
+    workspace_size_m: tuple = (0.40, 0.40)
+    bin_centre_xy_m: tuple = diana7.BIN_CENTRE_XY_M
+    park_height_m: float = 0.40
+    pad_friction_anchor: bool = True
+
+    def to_dict(self) -> dict:
+        return {
+            "physics": self.physics.to_dict(),
+            "arm": dataclasses.asdict(self.arm),
+            "gripper": dataclasses.asdict(self.gripper),
+            "attempt": self.attempt.to_dict(),
+            "camera": self.camera.to_dict(),
+            "workspace_centre_m": list(self.workspace_centre_m),
+            "workspace_size_m": list(self.workspace_size_m),
+            "bin_centre_xy_m": list(self.bin_centre_xy_m),
+            "park_height_m": self.park_height_m,
+            "pad_friction_anchor": self.pad_friction_anchor,
+            "robot": {
+                "tcp_from_flange_m": diana7.TCP_FROM_FLANGE_M,
+                "tcp_depth_m": diana7.TCP_DEPTH_M,
+                "max_opening_m": diana7.MAX_OPENING_M,
+                "pad_friction": diana7.PAD_FRICTION,
+            },
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "CellConfig":
+        return cls(
+            physics=PhysicsConfig(**data["physics"]),
+            arm=ArmConfig(**data["arm"]),
+            gripper=GripperConfig(**data["gripper"]),
+            attempt=AttemptConfig(**data["attempt"]),
+            camera=CameraConfig.from_dict(data["camera"]),
+            workspace_centre_m=tuple(data["workspace_centre_m"]),
+            workspace_size_m=tuple(data["workspace_size_m"]),
+            bin_centre_xy_m=tuple(data["bin_centre_xy_m"]),
+            park_height_m=data["park_height_m"],
+            pad_friction_anchor=data["pad_friction_anchor"],
+        )
+
+
+def _top_down_rotation(yaw: float = 0.0) -> np.ndarray:
+    x = np.array([0.0, 0.0, -1.0])
+    y = np.array([np.cos(yaw), np.sin(yaw), 0.0])
+    return np.stack([x, y, np.cross(x, y)], axis=1)
+
+
+class Cell:
+    """Loads the static cell once per World; scenes add and remove objects around it."""
+
+    def __init__(self, config: CellConfig | None = None, world: World | None = None, gui: bool = False):
+        self.config = config or CellConfig()
+        self.world = world or World(self.config.physics, gui=gui)
+        robots = paths.robots_dir()
+        pb = self.world.pb
+        self.table_id = self.world.load_urdf(
+            paths.require_file(robots / "table.urdf", "table URDF"),
+            (diana7.TABLE_CENTRE_XY_M[0], diana7.TABLE_CENTRE_XY_M[1], diana7.TABLE_TOP_Z_M), fixed_base=True)
+        bx, by = self.config.bin_centre_xy_m
+        self.bin_id = self.world.load_urdf(paths.require_file(robots / "bin.urdf", "bin URDF"),
+                                           (bx, by, diana7.TABLE_TOP_Z_M), fixed_base=True)
+        self.robot_id = self.world.load_urdf(
+            paths.require_file(robots / "diana7_gripper.urdf", "Diana-7 URDF"), (0.0, 0.0, 0.0),
+            fixed_base=True, flags=pb.URDF_USE_INERTIA_FROM_FILE)
+        self.arm = Arm(self.world, self.robot_id, self.config.arm)
+        self.gripper = Gripper(self.world, self.robot_id, self.arm.link_index, self.config.gripper)
+        if self.config.pad_friction_anchor:
+            for link in self.gripper.pad_links:
+                pb.changeDynamics(self.robot_id, link, frictionAnchor=1)
+        self.camera = Camera(self.world, self.config.camera)
+        self.static_ids = {self.table_id, self.bin_id, self.robot_id}
+        self.q_home = self._solve_fixed(np.array([bx, by, diana7.TABLE_TOP_Z_M + self.config.park_height_m]),
+                                        np.arctan2(by, bx))
+        self.q_bin = self.q_home
+        self.reset_robot()
+
+    def _solve_fixed(self, position: np.ndarray, yaw: float) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = _top_down_rotation(yaw)
+        T[:3, 3] = position
+        res = ik.solve_ik(self.arm.T_base_world @ T, seeds=[ik.home_toward(T)])
+        if not res.success:
+            raise RuntimeError(f"the park pose {position} is out of the arm's reach; move the bin")
+        return res.q
+
+    def reset_robot(self) -> None:
+        """Park the arm over the bin with the gripper open (instant; only between trials)."""
+        self.arm.reset_joints(self.q_home)
+        self.gripper.reset_open(diana7.MAX_OPENING_M)
+
+    def workspace_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(min_xy, max_xy) of the workspace on the table, metres, world frame."""
+        c = np.asarray(self.config.workspace_centre_m[:2])
+        h = np.asarray(self.config.workspace_size_m) / 2
+        return c - h, c + h
+
+    def in_bin(self, body_id: int) -> bool:
+        pos, _ = self.world.body_pose(body_id)
+        bx, by = self.config.bin_centre_xy_m
+        ix, iy, iz = diana7.BIN_INNER_M
+        return abs(pos[0] - bx) < ix / 2 + 0.02 and abs(pos[1] - by) < iy / 2 + 0.02 and pos[2] < iz + 0.1
+
+    def close(self) -> None:
+        self.world.close()
