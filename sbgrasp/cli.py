@@ -10,10 +10,14 @@ import argparse
 import importlib
 import sys
 
-# command group -> module with register(subparsers); modules missing from an install are skipped
+# modules with register(subparsers); a module that is not (yet) part of the package is skipped
 COMMAND_MODULES = (
     "sbgrasp.assets.commands",
-    "sbgrasp.sim.commands",
+    "sbgrasp.trials.commands",
+    "sbgrasp.data.commands",
+    "sbgrasp.evaluation.commands",
+    "sbgrasp.training.commands",
+    "sbgrasp.bench.commands",
 )
 
 

@@ -37,3 +37,15 @@ def test_out_of_reach_fails():
     T[:3, 3] = (1.6, 0.0, 0.2)
     res = solve_ik(T)
     assert not res.success
+
+
+def test_reach_precheck_never_rejects_reachable():
+    from sbgrasp.sim.ik import beyond_reach
+
+    rng = np.random.default_rng(5)
+    for _ in range(3000):
+        q = rng.uniform(diana7.JOINT_LOWER, diana7.JOINT_UPPER)
+        assert not beyond_reach(diana7.flange_pose(q))
+    T = np.eye(4)
+    T[:3, 3] = (1.5, 0, 0.3)
+    assert beyond_reach(T)

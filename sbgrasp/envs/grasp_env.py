@@ -233,10 +233,58 @@ class GraspEnv(gym.Env):
             self.cell.close()
             self.cell = None
 
-    # ------------------------------------------------------------------ helpers
+    # ------------------------------------------------------------------ helpers for harnesses
     @property
     def scene(self):
         return self._scene
+
+    def privileged_objects(self) -> list:
+        """Ground truth of the objects on the table (for privileged detectors such as the oracle)."""
+        from sbgrasp.detectors.base import PrivilegedObject
+
+        out = []
+        for o in self._scene.objects:
+            info = self.builder.catalogue.get(o.name)
+            out.append(PrivilegedObject(name=o.name, body_id=o.body_id,
+                                        T_world_obj=self.cell.world.body_pose_matrix(o.body_id),
+                                        mesh_path=str(info.visual_mesh_path), scale_class=info.scale_class))
+        return out
+
+    def to_world(self, action) -> Grasp:
+        """The grasp of an action, in the world frame."""
+        grasp = grasp_from_action(action)
+        return grasp.transformed(self._last_frame_T) if self.action_frame == "camera" else grasp
+
+    def is_reachable(self, action) -> bool:
+        """Whether the arm has IK solutions for the action's pre-grasp, approach and grasp."""
+        from sbgrasp.sim.attempt import plan_grasp
+
+        path, _ = plan_grasp(self.cell.arm, self.to_world(action), self.cell_config.attempt,
+                             self.cell.arm.joint_positions(), np.random.default_rng(0))
+        return path is not None
+
+    def nearest_object(self, action, max_distance_m: float = 0.05) -> str | None:
+        """Name of the object whose visible surface is nearest the grasp point (None if none within range)."""
+        g = self.to_world(action)
+        frame = self._last_frame
+        if frame.segmentation is None:
+            return None
+        pts, labels = frame.point_cloud("world", clean=True)
+        best, best_d = None, max_distance_m
+        for o in self._scene.objects:
+            sel = pts[labels == o.body_id]
+            if len(sel) == 0:
+                continue
+            d = float(np.min(np.linalg.norm(sel - g.translation, axis=1)))
+            if d < best_d:
+                best, best_d = o.name, d
+        return best
+
+    def workspace_box(self) -> tuple[tuple, tuple]:
+        """(min, max) world-frame corners of the box where scene objects can be (metres)."""
+        lo, hi = self.cell.workspace_bounds()
+        z0 = self.cell.config.workspace_centre_m[2]
+        return (float(lo[0]), float(lo[1]), float(z0)), (float(hi[0]), float(hi[1]), float(z0 + 0.35))
 
     def _prune_fallen(self) -> list[str]:
         fallen = []

@@ -17,7 +17,7 @@ from sbgrasp.assets import diana7
 from sbgrasp.sim import ik
 from sbgrasp.sim.arm import Arm, ArmConfig
 from sbgrasp.sim.attempt import AttemptConfig
-from sbgrasp.sim.camera import Camera, CameraConfig
+from sbgrasp.sim.camera import Camera, CameraConfig, prepare_renderer
 from sbgrasp.sim.gripper import Gripper, GripperConfig
 from sbgrasp.sim.world import PhysicsConfig, World
 
@@ -95,6 +95,16 @@ class Cell:
     def __init__(self, config: CellConfig | None = None, world: World | None = None, gui: bool = False):
         self.config = config or CellConfig()
         self.world = world or World(self.config.physics, gui=gui)
+        # the renderer must be settled before any body exists (the EGL plugin only draws later bodies)
+        prepare_renderer(self.world, self.config.camera.renderer)
+        self._load_static()
+        bx, by = self.config.bin_centre_xy_m
+        self.q_home = self._solve_fixed(np.array([bx, by, diana7.TABLE_TOP_Z_M + self.config.park_height_m]),
+                                        np.arctan2(by, bx))
+        self.q_bin = self.q_home
+        self.reset_robot()
+
+    def _load_static(self) -> None:
         robots = paths.robots_dir()
         pb = self.world.pb
         self.table_id = self.world.load_urdf(
@@ -113,9 +123,11 @@ class Cell:
                 pb.changeDynamics(self.robot_id, link, frictionAnchor=1)
         self.camera = Camera(self.world, self.config.camera)
         self.static_ids = {self.table_id, self.bin_id, self.robot_id}
-        self.q_home = self._solve_fixed(np.array([bx, by, diana7.TABLE_TOP_Z_M + self.config.park_height_m]),
-                                        np.arctan2(by, bx))
-        self.q_bin = self.q_home
+
+    def rebuild(self) -> None:
+        """Reset the simulation to a freshly loaded cell (bit-identical start for every scene)."""
+        self.world.reset()
+        self._load_static()
         self.reset_robot()
 
     def _solve_fixed(self, position: np.ndarray, yaw: float) -> np.ndarray:

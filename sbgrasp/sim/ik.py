@@ -93,6 +93,25 @@ def _solve_from(q0, T_target, T_flange_tool, cfg: IKConfig, lower, upper):
     return (pe < cfg.pos_tol_m and re < cfg.rot_tol_rad), q, pe, re, cfg.max_iters
 
 
+SHOULDER_M = np.array([0.0, 0.0, -diana7.MDH[0, 2]])    # joint 2 origin in the base frame
+MAX_SHOULDER_WRIST_M = 0.9235                            # max |joint 6 origin - joint 2 origin| (0.9232 by FK)
+
+
+def beyond_reach(T_flange: np.ndarray) -> bool:
+    """A quick necessary test: True when no joint vector can put the flange at ``T_flange``.
+
+    The wrist centre (joint 6 origin) lies on a circle of radius a6 = 0.087 m around the
+    flange z axis, |d7| = 0.1169 m back from the flange; it must stay within the
+    shoulder-wrist reach.
+    """
+    z7 = T_flange[:3, 2]
+    c = T_flange[:3, 3] - diana7.MDH[6, 2] * z7
+    v = SHOULDER_M - c
+    h = float(v @ z7)
+    r = float(np.linalg.norm(v - h * z7))
+    return float(np.hypot(h, r - abs(diana7.MDH[6, 1]))) > MAX_SHOULDER_WRIST_M
+
+
 def solve_ik(
     T_target: np.ndarray,
     seeds: list[np.ndarray] | None = None,
@@ -110,6 +129,9 @@ def solve_ik(
     """
     lower = diana7.JOINT_LOWER + config.limit_margin_rad
     upper = diana7.JOINT_UPPER - config.limit_margin_rad
+    T_target = np.asarray(T_target, dtype=np.float64)
+    if beyond_reach(T_target @ np.linalg.inv(T_flange_tool)):
+        return IKResult(False, DEFAULT_SEED.copy(), np.inf, np.inf, 0, 0)
     rng = rng if rng is not None else np.random.default_rng(0)
     starts = list(seeds) if seeds else []
     starts += [home_toward(T_target), DEFAULT_SEED]

@@ -160,10 +160,21 @@ def _random_quat(rng: np.random.Generator) -> np.ndarray:
 class SceneBuilder:
     """Builds scenes in a cell. Objects of the previous scene are removed first."""
 
-    def __init__(self, cell, catalogue: Catalogue | None = None):
+    def __init__(self, cell, catalogue: Catalogue | None = None, fresh_world: bool = True):
         self.cell = cell
         self.catalogue = catalogue or load_catalogue()
         self.current: Scene | None = None
+        self.fresh_world = fresh_world
+
+    def _start(self) -> None:
+        """Empty the table and park the arm. With ``fresh_world`` (default) the simulation is
+        reset and the cell reloaded (about 25 ms), so a scene never depends on what ran before."""
+        if self.fresh_world:
+            self.current = None
+            self.cell.rebuild()
+        else:
+            self.clear()
+            self.cell.reset_robot()
 
     # ------------------------------------------------------------------ helpers
     def clear(self) -> None:
@@ -209,8 +220,7 @@ class SceneBuilder:
         with a seeded yaw and a small seeded xy jitter around the workspace centre."""
         cfg = config or SceneConfig(kind="isolated")
         t0 = time.perf_counter()
-        self.clear()
-        self.cell.reset_robot()
+        self._start()
         info = self.catalogue.get(name)
         rng = np.random.default_rng(seed)
         poses = info.stable_poses
@@ -235,8 +245,7 @@ class SceneBuilder:
         """A clutter scene of ``num_objects`` objects drawn (without replacement) from the pool."""
         cfg = config or SceneConfig()
         t0 = time.perf_counter()
-        self.clear()
-        self.cell.reset_robot()
+        self._start()
         rng = np.random.default_rng(seed)
         pool = sorted(cfg.object_pool) if cfg.object_pool is not None else list(default_clutter_pool(self.catalogue))
         for n in pool:
@@ -311,8 +320,7 @@ class SceneBuilder:
     def replay(self, manifest: SceneManifest) -> Scene:
         """Load the manifest's objects at their recorded settled poses."""
         t0 = time.perf_counter()
-        self.clear()
-        self.cell.reset_robot()
+        self._start()
         objs = []
         for rec in manifest.objects:
             info = self.catalogue.get(rec["name"])

@@ -57,6 +57,8 @@ class World:
         self._closed = False
         self.sim_time_s = 0.0
         self.steps = 0
+        self.step_hooks: list = []  # callables hook(world) run after every step (video recording)
+        self.renderer_state = None  # set once by sbgrasp.sim.camera.prepare_renderer (EGL or TinyRenderer)
         self.apply_physics()
 
     # ------------------------------------------------------------------ setup
@@ -127,10 +129,18 @@ class World:
     def step(self, n: int = 1) -> None:
         """Advance the simulation ``n`` steps of ``physics.dt_s``."""
         step = self.pb.stepSimulation
+        if not self.step_hooks:
+            for _ in range(n):
+                step()
+            self.steps += n
+            self.sim_time_s += n * self.physics.dt_s
+            return
         for _ in range(n):
             step()
-        self.steps += n
-        self.sim_time_s += n * self.physics.dt_s
+            self.steps += 1
+            self.sim_time_s += self.physics.dt_s
+            for hook in self.step_hooks:
+                hook(self)
 
     def steps_for(self, seconds: float) -> int:
         """Number of steps that cover ``seconds`` of simulated time (at least 1)."""

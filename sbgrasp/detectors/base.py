@@ -1,0 +1,76 @@
+"""The detector protocol: observation in, N x 17 GraspNet grasps (camera frame) out."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PrivilegedObject:
+    """Ground truth about one object, given only to privileged detectors (the oracle).
+
+    T_world_obj: 4x4 pose of the object frame; mesh_path: its visual mesh (object frame, metres).
+    """
+
+    name: str
+    body_id: int
+    T_world_obj: np.ndarray
+    mesh_path: str
+    scale_class: str = ""
+
+
+@dataclass
+class DetectorInput:
+    """What a detector sees for one attempt.
+
+    depth_m: HxW float32 depth (m, 0 = hole); intrinsics: 3x3 K; T_world_cam: camera pose
+    (OpenCV frame); rgb / segmentation: optional images; workspace_min_m / workspace_max_m:
+    the world-frame box where objects can be (table top at workspace_min_m[2]);
+    privileged: ground-truth objects, filled only for detectors with ``privileged = True``.
+    """
+
+    depth_m: np.ndarray
+    intrinsics: np.ndarray
+    T_world_cam: np.ndarray
+    rgb: np.ndarray | None = None
+    segmentation: np.ndarray | None = None
+    workspace_min_m: tuple = (0.25, -0.25, 0.0)
+    workspace_max_m: tuple = (0.75, 0.25, 0.35)
+    privileged: list[PrivilegedObject] = field(default_factory=list)
+    trial: int = -1
+    attempt: int = -1
+
+    @classmethod
+    def from_observation(cls, obs: dict, **kwargs) -> "DetectorInput":
+        """From an sbgrasp gymnasium observation dict."""
+        return cls(depth_m=np.asarray(obs["depth"]), intrinsics=np.asarray(obs["intrinsics"], dtype=np.float64),
+                   T_world_cam=np.asarray(obs["cam_pose"], dtype=np.float64), rgb=obs.get("rgb"),
+                   segmentation=obs.get("segmentation"), **kwargs)
+
+    def point_cloud(self, frame: str = "camera", stride: int = 1) -> np.ndarray:
+        """Points (N, 3) from the valid depth pixels, in the camera or the world frame."""
+        d = self.depth_m[::stride, ::stride]
+        K = self.intrinsics
+        v, u = np.nonzero(d > 0)
+        z = d[v, u].astype(np.float64)
+        u = u * stride
+        v = v * stride
+        pts = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+        if frame == "world":
+            pts = pts @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
+        return pts
+
+
+@runtime_checkable
+class Detector(Protocol):
+    """Anything with ``name`` and ``detect(inp) -> (N, 17) array`` (camera frame, score-sorted).
+
+    Set ``privileged = True`` to receive ground truth in ``inp.privileged`` (clearly marked in results).
+    """
+
+    name: str
+
+    def detect(self, inp: DetectorInput) -> np.ndarray: ...

@@ -1,0 +1,709 @@
+"""A RealSense D435-like depth camera rendered with PyBullet, plus point-cloud helpers.
+
+Conventions
+-----------
+* **Camera frame: OpenCV / GraspNet** -- x right, y down, z forward along the
+  optical axis. ``T_world_cam`` (4x4) maps camera-frame points to the world.
+  Depth images hold z in that frame (metres), ``0`` = no measurement.
+* **Pixels**: ``(u, v)`` = (column, row), row 0 at the top. Integer
+  coordinates are pixel *centres*, so pixel ``u`` covers ``[u - 0.5, u + 0.5]``
+  and a camera point projects to ``u = fx x / z + cx``, ``v = fy y / z + cy``
+  (OpenCV, librealsense, GraspNet all use this).
+* **Resizing** an image by ``s`` keeps the image *edges* fixed (pixel edges at
+  -0.5 and W-0.5), so ``f' = s f`` and ``c' = s (c + 0.5) - 0.5``. Halving the
+  GraspNet 1280x720 intrinsics therefore gives cx = 325.41 (not 325.66).
+
+Rendering
+---------
+The OpenGL projection matrix is built from (fx, fy, cx, cy, W, H, near, far)
+so that a point lands on exactly the pixel the intrinsics predict (tested to
+sub-pixel accuracy). The EGL plugin (hardware OpenGL, Mesa llvmpipe on CPU-only
+machines) samples pixel centres exactly; PyBullet's TinyRenderer samples pixel
+``(i, j)`` at ``(i - 0.5, j + 0.5)``, which :data:`TINY_PIXEL_OFFSET_PX`
+compensates in its projection matrix, so both give the same image geometry.
+The renderer belongs to the :class:`~sbgrasp.sim.world.World`, not to a
+camera: PyBullet routes every render of a client through the EGL plugin once it
+is loaded, and the plugin only sees bodies created after it. So
+:func:`prepare_renderer` decides once per World ("auto": EGL if the World is
+still empty and the plugin loads, else TinyRenderer; ``SBGRASP_DISABLE_EGL=1``
+skips EGL). **Create the first Camera (or call ``prepare_renderer(world)``)
+right after the World, before loading bodies**, or "auto" falls back to tiny.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import importlib.util
+import math
+import os
+import time
+import weakref
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from sbgrasp.sim import noise as noise_models
+
+if TYPE_CHECKING:  # pragma: no cover
+    from sbgrasp.sim.world import World
+
+RENDERERS = ("auto", "egl", "tiny")
+
+#: TinyRenderer shows at pixel (i, j) what lies at continuous (i - 0.5, j + 0.5);
+#: rendering it with (cx, cy) shifted by this offset removes the half-pixel error.
+TINY_PIXEL_OFFSET_PX = (-0.5, +0.5)
+
+# ----------------------------------------------------------------------------- intrinsics
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics in pixels (see the module docstring for the pixel convention)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    def __post_init__(self):
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if int(value) != value or value <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            object.__setattr__(self, name, int(value))
+        for name in ("fx", "fy", "cx", "cy"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        if self.fx <= 0 or self.fy <= 0:
+            raise ValueError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(height, width), the numpy image shape."""
+        return (self.height, self.width)
+
+    @property
+    def fov_deg(self) -> tuple[float, float]:
+        """(horizontal, vertical) full field of view in degrees (centred-principal-point approximation)."""
+        return (
+            math.degrees(2.0 * math.atan(self.width / (2.0 * self.fx))),
+            math.degrees(2.0 * math.atan(self.height / (2.0 * self.fy))),
+        )
+
+    def resized(self, width: int, height: int) -> "CameraIntrinsics":
+        """Intrinsics of the same camera resampled to ``width x height``.
+
+        Image edges stay fixed: ``fx' = fx sx``, ``cx' = sx (cx + 0.5) - 0.5``
+        with ``sx = width / self.width`` (same for y).
+        """
+        sx = width / self.width
+        sy = height / self.height
+        return CameraIntrinsics(
+            width=width,
+            height=height,
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=sx * (self.cx + 0.5) - 0.5,
+            cy=sy * (self.cy + 0.5) - 0.5,
+        )
+
+    def scaled(self, factor: float) -> "CameraIntrinsics":
+        """:meth:`resized` by ``factor``; the scaled size must be whole pixels."""
+        w, h = self.width * factor, self.height * factor
+        if abs(w - round(w)) > 1e-9 or abs(h - round(h)) > 1e-9:
+            raise ValueError(f"{self.width}x{self.height} * {factor} is not a whole number of pixels")
+        return self.resized(int(round(w)), int(round(h)))
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "CameraIntrinsics":
+        return cls(**data)
+
+    @classmethod
+    def d435_1280x720(cls) -> "CameraIntrinsics":
+        """GraspNet-1Billion RealSense D435 intrinsics at 1280x720."""
+        return cls(width=1280, height=720, fx=927.17, fy=927.37, cx=651.32, cy=349.62)
+
+    @classmethod
+    def d435_640x360(cls) -> "CameraIntrinsics":
+        """The harness default: :meth:`d435_1280x720` halved (fx 463.585, cx 325.41, cy 174.56)."""
+        return cls.d435_1280x720().scaled(0.5)
+
+
+def d435_1280x720() -> CameraIntrinsics:
+    """GraspNet-1Billion RealSense D435 intrinsics at 1280x720."""
+    return CameraIntrinsics.d435_1280x720()
+
+
+def d435_640x360() -> CameraIntrinsics:
+    """The harness default intrinsics: :func:`d435_1280x720` halved."""
+    return CameraIntrinsics.d435_640x360()
+
+
+# ----------------------------------------------------------------------------- poses
+
+
+def look_at(position_m, target_m, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """``T_world_cam`` (OpenCV axes) for a camera at ``position_m`` looking at ``target_m``.
+
+    z points at the target, y (image down) is opposite to ``up`` projected onto the
+    image plane, x = y cross z (image right). Raises ``ValueError`` if ``up`` is
+    parallel to the viewing direction or position == target.
+    """
+    eye = np.asarray(position_m, dtype=np.float64)
+    z = np.asarray(target_m, dtype=np.float64) - eye
+    n = np.linalg.norm(z)
+    if n < 1e-9:
+        raise ValueError("camera position and target coincide")
+    z /= n
+    up = np.asarray(up, dtype=np.float64)
+    up_perp = up - np.dot(up, z) * z
+    m = np.linalg.norm(up_perp)
+    if m < 1e-6 * max(1.0, np.linalg.norm(up)):
+        raise ValueError(f"up vector {tuple(up)} is parallel to the viewing direction {tuple(z)}")
+    y = -up_perp / m
+    x = np.cross(y, z)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
+
+
+DEFAULT_WORKSPACE_CENTRE_M = (0.5, 0.0, 0.0)  # table top at z = 0, 0.5 m in front of the arm base
+
+
+def workspace_camera_pose(
+    workspace_centre_m=DEFAULT_WORKSPACE_CENTRE_M,
+    distance_m: float = 0.6,
+    tilt_deg: float = 20.0,
+    azimuth_deg: float = 0.0,
+) -> tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]:
+    """(position_m, target_m, up) of a fixed camera looking at the workspace centre.
+
+    The camera sits ``distance_m`` from the centre, tilted ``tilt_deg`` from
+    straight down, offset horizontally towards ``azimuth_deg`` (0 = world +x,
+    the far side of the table from the arm base, so the arm occludes less). The
+    image's long (horizontal) axis lies along the tilt direction, image right
+    pointing away from the arm base (``up`` = world +y for azimuth 0; given as a
+    horizontal vector so tilt 0, top-down, is well defined). Defaults: eye
+    (0.705, 0, 0.564) m for the centre (0.5, 0, 0); at 640x360 that sees about
+    x -0.10..0.85 m and y -0.23..0.23 m (at x = 0.5) of the table plane.
+    """
+    c = np.asarray(workspace_centre_m, dtype=np.float64)
+    t, a = math.radians(tilt_deg), math.radians(azimuth_deg)
+    offset = distance_m * np.array([math.sin(t) * math.cos(a), math.sin(t) * math.sin(a), math.cos(t)])
+    eye = c + offset
+    up = (-math.sin(a), math.cos(a), 0.0)
+    return tuple(float(x) for x in eye), tuple(float(x) for x in c), tuple(float(x) for x in up)
+
+
+_DEFAULT_POSITION, _DEFAULT_TARGET, _DEFAULT_UP = workspace_camera_pose()
+
+
+def _vec3(value, name: str) -> tuple[float, float, float]:
+    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    if arr.shape != (3,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be 3 finite numbers, got {value!r}")
+    return tuple(float(x) for x in arr)
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Everything that defines a camera; saved with results (``to_dict`` / ``from_dict``).
+
+    intrinsics: pixels; position_m / target_m: eye and look-at point in the world
+    frame (m); up: world direction that appears up in the image; near_m / far_m:
+    clip planes (m; nothing renders outside them); renderer: "auto" | "egl" | "tiny";
+    noise: a name in :data:`sbgrasp.sim.noise.NOISE_MODELS` with keyword
+    ``noise_params``; with_rgb / with_segmentation: also return colour / body ids.
+    """
+
+    intrinsics: CameraIntrinsics = field(default_factory=d435_640x360)
+    position_m: tuple[float, float, float] = _DEFAULT_POSITION
+    target_m: tuple[float, float, float] = _DEFAULT_TARGET
+    up: tuple[float, float, float] = _DEFAULT_UP
+    near_m: float = 0.1
+    far_m: float = 2.0
+    renderer: str = "auto"
+    noise: str = noise_models.DEFAULT_NOISE
+    noise_params: dict = field(default_factory=dict)
+    with_rgb: bool = True
+    with_segmentation: bool = True
+
+    def __post_init__(self):
+        if isinstance(self.intrinsics, dict):
+            object.__setattr__(self, "intrinsics", CameraIntrinsics.from_dict(self.intrinsics))
+        if not isinstance(self.intrinsics, CameraIntrinsics):
+            raise TypeError(f"intrinsics must be CameraIntrinsics, got {type(self.intrinsics).__name__}")
+        for name in ("position_m", "target_m", "up"):
+            object.__setattr__(self, name, _vec3(getattr(self, name), name))
+        object.__setattr__(self, "near_m", float(self.near_m))
+        object.__setattr__(self, "far_m", float(self.far_m))
+        if not (0.0 < self.near_m < self.far_m):
+            raise ValueError(f"need 0 < near_m < far_m, got {self.near_m}, {self.far_m}")
+        if self.renderer not in RENDERERS:
+            raise ValueError(f"renderer must be one of {RENDERERS}, got {self.renderer!r}")
+        object.__setattr__(self, "noise_params", dict(self.noise_params))
+        noise_models.validate_noise_params(self.noise, self.noise_params)
+        look_at(self.position_m, self.target_m, self.up)  # validates the pose
+
+    @classmethod
+    def for_workspace(
+        cls,
+        workspace_centre_m=DEFAULT_WORKSPACE_CENTRE_M,
+        distance_m: float = 0.6,
+        tilt_deg: float = 20.0,
+        azimuth_deg: float = 0.0,
+        **kwargs,
+    ) -> "CameraConfig":
+        """A config whose pose is :func:`workspace_camera_pose` (other fields via ``kwargs``)."""
+        position, target, up = workspace_camera_pose(workspace_centre_m, distance_m, tilt_deg, azimuth_deg)
+        return cls(position_m=position, target_m=target, up=up, **kwargs)
+
+    @property
+    def T_world_cam(self) -> np.ndarray:
+        return look_at(self.position_m, self.target_m, self.up)
+
+    def replace(self, **changes) -> "CameraConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        for name in ("position_m", "target_m", "up"):
+            d[name] = list(d[name])
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "CameraConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown CameraConfig field(s): {unknown}")
+        data = dict(data)
+        if "intrinsics" in data and isinstance(data["intrinsics"], dict):
+            data["intrinsics"] = CameraIntrinsics.from_dict(data["intrinsics"])
+        return cls(**data)
+
+
+# ----------------------------------------------------------------------------- OpenGL matrices
+
+
+def projection_matrix(
+    intrinsics: CameraIntrinsics, near_m: float, far_m: float, pixel_offset_px=(0.0, 0.0)
+) -> np.ndarray:
+    """4x4 OpenGL projection (eye coords: x right, y up, z backward) from pinhole intrinsics.
+
+    With window x_w = u + 0.5 and y_w = H - (v + 0.5) (pixel centres of a
+    top-row-first image), NDC x = 2 (u + 0.5) / W - 1 and y = 1 - 2 (v + 0.5) / H
+    for u = fx x/z + cx, v = fy y/z + cy. ``pixel_offset_px`` shifts (cx, cy)
+    (used for TinyRenderer's sampling offset).
+    """
+    W, H = intrinsics.width, intrinsics.height
+    cx = intrinsics.cx + pixel_offset_px[0]
+    cy = intrinsics.cy + pixel_offset_px[1]
+    n, f = near_m, far_m
+    P = np.zeros((4, 4))
+    P[0, 0] = 2.0 * intrinsics.fx / W
+    P[0, 2] = 1.0 - 2.0 * (cx + 0.5) / W
+    P[1, 1] = 2.0 * intrinsics.fy / H
+    P[1, 2] = 2.0 * (cy + 0.5) / H - 1.0
+    P[2, 2] = -(f + n) / (f - n)
+    P[2, 3] = -2.0 * f * n / (f - n)
+    P[3, 2] = -1.0
+    return P
+
+
+def view_matrix(T_world_cam: np.ndarray) -> np.ndarray:
+    """4x4 OpenGL view matrix (world -> GL eye: x right, y up, z backward) from an OpenCV ``T_world_cam``."""
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    T_cam_world = np.eye(4)
+    T_cam_world[:3, :3] = R.T
+    T_cam_world[:3, 3] = -R.T @ t
+    return np.diag([1.0, -1.0, -1.0, 1.0]) @ T_cam_world
+
+
+def _gl_list(M: np.ndarray) -> list[float]:
+    """Column-major flat list, as PyBullet expects."""
+    return [float(x) for x in np.asarray(M, dtype=np.float64).T.reshape(-1)]
+
+
+def linearize_depth(depth_buffer: np.ndarray, near_m: float, far_m: float) -> np.ndarray:
+    """OpenGL depth-buffer values in [0, 1] -> metric z along the optical axis (float64).
+
+    z_ndc = 2 d - 1, z = 2 f n / ((f + n) - z_ndc (f - n)) = f n / (f - (f - n) d).
+    """
+    d = np.asarray(depth_buffer, dtype=np.float64)
+    return far_m * near_m / (far_m - (far_m - near_m) * d)
+
+
+# ----------------------------------------------------------------------------- point clouds
+
+
+def depth_to_points_cam(depth_m: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Back-project valid pixels: ``(points (N, 3) camera frame [m], pixels (N, 2) int as (u, v))``.
+
+    Invalid pixels (0, negative, non-finite) are dropped; order is row-major.
+    """
+    d = np.asarray(depth_m, dtype=np.float64)
+    if d.shape != intrinsics.shape:
+        raise ValueError(f"depth shape {d.shape} != intrinsics shape {intrinsics.shape}")
+    v, u = np.nonzero(np.isfinite(d) & (d > 0.0))
+    z = d[v, u]
+    pts = np.stack(((u - intrinsics.cx) * z / intrinsics.fx, (v - intrinsics.cy) * z / intrinsics.fy, z), axis=1)
+    return pts, np.stack((u, v), axis=1)
+
+
+def points_cam_to_world(points_cam: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
+    """(N, 3) camera-frame points -> world frame."""
+    p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    return p @ T[:3, :3].T + T[:3, 3]
+
+
+def points_world_to_cam(points_world: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
+    """(N, 3) world points -> camera frame."""
+    p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    T = np.asarray(T_world_cam, dtype=np.float64)
+    return (p - T[:3, 3]) @ T[:3, :3]
+
+
+def project_points(points_cam: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """(N, 3) camera-frame points -> (N, 2) continuous pixel coordinates (u, v)."""
+    p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
+    return np.stack(
+        (intrinsics.fx * p[:, 0] / p[:, 2] + intrinsics.cx, intrinsics.fy * p[:, 1] / p[:, 2] + intrinsics.cy),
+        axis=1,
+    )
+
+
+@dataclass
+class CameraFrame:
+    """One rendered frame.
+
+    depth_m: float32 HxW noisy depth (m along the optical axis, 0 = hole);
+    depth_clean_m: the noise-free render; rgb: uint8 HxWx3 or None; segmentation:
+    int32 HxW PyBullet body unique id per pixel, -1 = background, or None;
+    T_world_cam: OpenCV camera pose; noise: the model name applied; render_time_s:
+    wall time of the PyBullet render and buffer conversion; noise_time_s: of the
+    noise model; renderer: "egl", "tiny" or "opengl" (GUI), what actually rendered.
+    """
+
+    depth_m: np.ndarray
+    depth_clean_m: np.ndarray
+    rgb: np.ndarray | None
+    segmentation: np.ndarray | None
+    intrinsics: CameraIntrinsics
+    T_world_cam: np.ndarray
+    noise: str
+    render_time_s: float
+    renderer: str
+    noise_time_s: float = 0.0
+
+    def point_cloud(self, frame: str = "camera", clean: bool = False) -> tuple[np.ndarray, np.ndarray | None]:
+        """``(points (N, 3), labels (N,) int32 or None)`` from the valid pixels of the (clean) depth.
+
+        ``frame`` is "camera" (OpenCV) or "world". ``labels`` are the segmentation
+        body ids of the points' pixels (None if the frame has no segmentation).
+        """
+        if frame not in ("camera", "world"):
+            raise ValueError(f"frame must be 'camera' or 'world', got {frame!r}")
+        depth = self.depth_clean_m if clean else self.depth_m
+        pts, pix = depth_to_points_cam(depth, self.intrinsics)
+        if frame == "world":
+            pts = points_cam_to_world(pts, self.T_world_cam)
+        labels = None
+        if self.segmentation is not None:
+            labels = self.segmentation[pix[:, 1], pix[:, 0]].astype(np.int32)
+        return pts, labels
+
+
+# ----------------------------------------------------------------------------- renderer per world
+#
+# Two PyBullet facts (checked with pybullet 3.2.x, see tests/test_camera.py):
+# * once the eglRenderer plugin is loaded into a client, *every* getCameraImage of
+#   that client goes through it (ER_TINY_RENDERER gives the identical EGL image),
+#   and without it ER_BULLET_HARDWARE_OPENGL silently falls back to TinyRenderer
+#   in DIRECT mode; so the renderer is a property of the World, not of a camera;
+# * the plugin only sees bodies created after it was loaded (earlier ones render
+#   as empty background), and it survives resetSimulation;
+# * the plugin keeps process-wide state: two live clients with it loaded in one
+#   process corrupt each other's images (and closing one can crash the other),
+#   while one EGL World at a time (sequentially, or beside TinyRenderer Worlds)
+#   works.
+# Hence the renderer is decided once per World, by the first Camera (or an early
+# prepare_renderer call), and never changes afterwards; EGL is only loaded while
+# the World holds no bodies and no other live World of this process uses EGL.
+
+
+@dataclass(frozen=True)
+class RendererState:
+    """What a World renders with: ``name`` "egl" | "tiny" | "opengl" (GUI), the plugin id, and why."""
+
+    name: str
+    plugin_id: int = -1
+    reason: str = ""
+
+
+# The decision lives on the World itself (``world.renderer_state``). The one
+# process-wide fact kept here is which live Worlds hold the EGL plugin, because the
+# plugin's own state is process-wide (weak references: an entry goes with its World).
+_EGL_WORLDS: "weakref.WeakSet[World]" = weakref.WeakSet()
+
+
+@contextlib.contextmanager
+def _quiet_native_output():
+    """Silence C-level stdout/stderr (the EGL plugin's banner); best effort."""
+    saved = []
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+    except OSError:
+        yield
+        return
+    try:
+        for fd in (1, 2):
+            try:
+                saved.append((fd, os.dup(fd)))
+                os.dup2(devnull, fd)
+            except OSError:
+                pass
+        yield
+    finally:
+        for fd, copy in saved:
+            try:
+                os.dup2(copy, fd)
+            finally:
+                os.close(copy)
+        os.close(devnull)
+
+
+def _egl_plugin_path() -> str | None:
+    try:
+        spec = importlib.util.find_spec("eglRenderer")
+    except (ImportError, ValueError):
+        return None
+    return spec.origin if spec is not None and spec.origin else None
+
+
+def renderer_state(world: "World") -> RendererState | None:
+    """The World's renderer decision, or None if no camera / prepare_renderer has decided it yet."""
+    return getattr(world, "renderer_state", None)
+
+
+def _is_connected(world: "World") -> bool:
+    try:
+        return getattr(world.pb, "_client", 0) >= 0 and bool(world.pb.isConnected())
+    except Exception:
+        return False
+
+
+def _live_egl_world(exclude: "World") -> "World | None":
+    for other in list(_EGL_WORLDS):
+        if other is not exclude and _is_connected(other):
+            return other
+    return None
+
+
+def _decide(world: "World", requested: str) -> RendererState:
+    if getattr(world, "gui", False):
+        return RendererState("opengl", reason="GUI client renders with its own OpenGL context")
+    if requested == "tiny":
+        return RendererState("tiny", reason="requested")
+    if os.environ.get("SBGRASP_DISABLE_EGL", "") not in ("", "0"):
+        return RendererState("tiny", reason="SBGRASP_DISABLE_EGL is set")
+    n_bodies = world.pb.getNumBodies()
+    if n_bodies > 0:
+        return RendererState(
+            "tiny",
+            reason=f"the World already holds {n_bodies} bodies and the EGL plugin only renders bodies "
+            "created after it is loaded; create the Camera (or call prepare_renderer(world)) "
+            "before loading bodies",
+        )
+    if _live_egl_world(world) is not None:
+        return RendererState(
+            "tiny",
+            reason="another live World in this process already uses the EGL plugin, whose state is "
+            "process-wide (one EGL World per process; close it first or use one process per World)",
+        )
+    path = _egl_plugin_path()
+    if path is None:
+        return RendererState("tiny", reason="pybullet's eglRenderer plugin module was not found")
+    try:
+        with _quiet_native_output():
+            pid = int(world.pb.loadPlugin(path, "_eglRendererPlugin"))
+    except Exception as exc:  # pybullet.error or a broken plugin
+        return RendererState("tiny", reason=f"loading the eglRenderer plugin raised {exc!r}")
+    if pid < 0:
+        return RendererState("tiny", reason="the eglRenderer plugin failed to load (no EGL / libGL?)")
+    return RendererState("egl", plugin_id=pid, reason="eglRenderer plugin loaded")
+
+
+def prepare_renderer(world: "World", renderer: str = "auto") -> str:
+    """Decide (once) what ``world`` renders with and return it: "egl", "tiny" or "opengl" (GUI).
+
+    Call it right after creating the World, before loading bodies, to get EGL:
+    "auto" loads the EGL plugin when the World is still empty (and the plugin
+    works), else falls back to TinyRenderer; "egl" raises ``RuntimeError``
+    instead of falling back; "tiny" never loads EGL. A World that already decided
+    keeps its decision ("auto" accepts either; "egl"/"tiny" raise on a mismatch,
+    because PyBullet cannot mix the two in one client). The plugin is loaded at
+    most once per World. ``SBGRASP_DISABLE_EGL=1`` turns EGL off.
+    """
+    if renderer not in RENDERERS:
+        raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
+    state = renderer_state(world)
+    if state is None:
+        state = _decide(world, renderer)
+        if renderer == "egl" and state.name == "tiny":
+            raise RuntimeError(f"EGL renderer requested but unavailable: {state.reason}")
+        world.renderer_state = state
+        if state.name == "egl":
+            _EGL_WORLDS.add(world)
+    if state.name == "opengl":  # GUI: both renderers exist
+        return "tiny" if renderer == "tiny" else "opengl"
+    if renderer == "egl" and state.name != "egl":
+        raise RuntimeError(f"EGL renderer requested but this World renders with TinyRenderer: {state.reason}")
+    if renderer == "tiny" and state.name != "tiny":
+        raise RuntimeError(
+            "renderer 'tiny' requested but this World has the EGL plugin loaded, which PyBullet then "
+            "uses for every render; use renderer='auto' or a separate World"
+        )
+    return state.name
+
+
+def ensure_egl(world: "World") -> bool:
+    """``prepare_renderer(world, "auto")`` and report whether the World renders with EGL."""
+    return prepare_renderer(world, "auto") in ("egl", "opengl")
+
+
+# ----------------------------------------------------------------------------- camera
+
+
+class Camera:
+    """A fixed (or movable) depth camera in a :class:`~sbgrasp.sim.world.World`.
+
+    ``render(rng)`` returns a :class:`CameraFrame`. The renderer is resolved at
+    construction with :func:`prepare_renderer` (``camera.renderer`` is "egl",
+    "tiny" or, in a GUI World, "opengl"). To get EGL, create the first Camera of a
+    World (or call :func:`prepare_renderer`) before loading any body.
+    """
+
+    def __init__(self, world: "World", config: CameraConfig | None = None):
+        self.world = world
+        self.config = config or CameraConfig()
+        self.renderer = prepare_renderer(world, self.config.renderer)
+        self._update_matrices()
+
+    # -------------------------------------------------------------- setup
+    def _update_matrices(self) -> None:
+        cfg = self.config
+        self._T_world_cam = cfg.T_world_cam
+        self._view = _gl_list(view_matrix(self._T_world_cam))
+        offset = TINY_PIXEL_OFFSET_PX if self.renderer == "tiny" else (0.0, 0.0)
+        self._proj = _gl_list(projection_matrix(cfg.intrinsics, cfg.near_m, cfg.far_m, offset))
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        return self.config.intrinsics
+
+    @property
+    def T_world_cam(self) -> np.ndarray:
+        """OpenCV camera pose in the world (a copy)."""
+        return self._T_world_cam.copy()
+
+    @property
+    def view_matrix(self) -> list[float]:
+        """PyBullet (column-major) view matrix."""
+        return list(self._view)
+
+    @property
+    def projection_matrix(self) -> list[float]:
+        """PyBullet (column-major) projection matrix for the renderer in use."""
+        return list(self._proj)
+
+    def set_pose(self, position_m, target_m, up=None) -> None:
+        """Move the camera (``up`` defaults to the current one)."""
+        self.config = self.config.replace(
+            position_m=position_m, target_m=target_m, up=self.config.up if up is None else up
+        )
+        self._update_matrices()
+
+    def set_T_world_cam(self, T_world_cam: np.ndarray) -> None:
+        """Move the camera to an OpenCV pose (e.g. a wrist camera following a link)."""
+        T = np.asarray(T_world_cam, dtype=np.float64)
+        eye = T[:3, 3]
+        self.set_pose(eye, eye + T[:3, 2], -T[:3, 1])
+
+    # -------------------------------------------------------------- rendering
+    def render_clean(self) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, float]:
+        """``(depth_clean_m float32, rgb or None, segmentation or None, seconds)`` without noise."""
+        cfg, pb = self.config, self.world.pb
+        W, H = cfg.intrinsics.width, cfg.intrinsics.height
+        flags = 0 if cfg.with_segmentation else pb.ER_NO_SEGMENTATION_MASK
+        renderer = pb.ER_TINY_RENDERER if self.renderer == "tiny" else pb.ER_BULLET_HARDWARE_OPENGL
+        t0 = time.perf_counter()
+        _, _, rgba, depth_buffer, seg = pb.getCameraImage(
+            W, H, viewMatrix=self._view, projectionMatrix=self._proj, renderer=renderer, flags=flags
+        )
+        buf = np.asarray(depth_buffer, dtype=np.float64).reshape(H, W)
+        depth = linearize_depth(buf, cfg.near_m, cfg.far_m)
+        depth[buf >= 1.0 - 1e-6] = 0.0  # nothing rendered there (beyond far or empty)
+        depth = depth.astype(np.float32)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(H, W, 4)[..., :3].copy() if cfg.with_rgb else None
+        segmentation = np.asarray(seg, dtype=np.int32).reshape(H, W) if cfg.with_segmentation else None
+        return depth, rgb, segmentation, time.perf_counter() - t0
+
+    def render(self, rng: np.random.Generator | None = None) -> CameraFrame:
+        """Render one frame and apply ``config.noise`` with ``rng`` (required unless noise is "none")."""
+        cfg = self.config
+        depth_clean, rgb, segmentation, render_time = self.render_clean()
+        t0 = time.perf_counter()
+        depth = noise_models.apply_noise(cfg.noise, depth_clean, cfg.intrinsics, rng, **cfg.noise_params)
+        noise_time = time.perf_counter() - t0
+        return CameraFrame(
+            depth_m=depth,
+            depth_clean_m=depth_clean,
+            rgb=rgb,
+            segmentation=segmentation,
+            intrinsics=cfg.intrinsics,
+            T_world_cam=self._T_world_cam.copy(),
+            noise=cfg.noise,
+            render_time_s=render_time,
+            renderer=self.renderer,
+            noise_time_s=noise_time,
+        )
+
+
+__all__ = [
+    "RENDERERS",
+    "TINY_PIXEL_OFFSET_PX",
+    "CameraIntrinsics",
+    "d435_1280x720",
+    "d435_640x360",
+    "look_at",
+    "workspace_camera_pose",
+    "DEFAULT_WORKSPACE_CENTRE_M",
+    "CameraConfig",
+    "projection_matrix",
+    "view_matrix",
+    "linearize_depth",
+    "depth_to_points_cam",
+    "points_cam_to_world",
+    "points_world_to_cam",
+    "project_points",
+    "CameraFrame",
+    "RendererState",
+    "renderer_state",
+    "prepare_renderer",
+    "ensure_egl",
+    "Camera",
+]

@@ -1,0 +1,307 @@
+"""Where trials run: in worker processes on this machine, or on a Ray cluster.
+
+Both backends run :func:`sbgrasp.trials.episode.run_trial` with the same inputs,
+so the figures do not depend on the backend or the worker count. A worker that
+dies (even from a segfault in the physics engine) costs only its trial, which is
+recorded as an error and retried once.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import traceback
+from dataclasses import dataclass, field
+from multiprocessing.connection import wait
+from typing import Callable
+
+from sbgrasp.trials.protocol import Protocol, TrialSpec
+
+
+@dataclass
+class Job:
+    """What a worker needs: protocol, detector spec and options, video settings."""
+
+    protocol: dict
+    detector: str
+    detector_kwargs: dict = field(default_factory=dict)
+    video: str = "none"            # none | failures | all
+    video_dir: str | None = None
+    threads_per_worker: int = 1
+
+
+class _TrialWorker:
+    """Lives in a worker: one environment and one detector, reused across trials."""
+
+    def __init__(self, job: Job):
+        os.environ.setdefault("OMP_NUM_THREADS", str(job.threads_per_worker))
+        from sbgrasp.detectors.registry import load_detector
+        from sbgrasp.trials.episode import make_env
+
+        self.job = job
+        self.protocol = Protocol.from_dict(job.protocol)
+        self.detector = load_detector(job.detector, **job.detector_kwargs)
+        self.env = make_env(self.protocol, render=job.video != "none")
+        try:
+            import torch
+
+            torch.set_num_threads(job.threads_per_worker)
+        except ImportError:
+            pass
+
+    def run(self, spec: TrialSpec, on_attempt: Callable[[dict], None] | None = None):
+        from sbgrasp.trials.episode import run_trial
+
+        recorder = None
+        if self.job.video != "none":
+            from sbgrasp.trials.video import TrialRecorder
+
+            recorder = TrialRecorder(self.job.video_dir, spec, keep=self.job.video)
+        rows, trial = run_trial(self.env, self.detector, self.protocol, spec, recorder=recorder,
+                                on_attempt=on_attempt)
+        if recorder is not None:
+            trial["video"] = recorder.finish(success=trial["successes"] == trial["attempts"] and trial["attempts"] > 0,
+                                             all_removed=trial["objects_removed"] == trial["objects_placed"])
+        return rows, trial
+
+    def close(self):
+        self.env.close()
+
+
+def _worker_main(conn, job: Job) -> None:
+    try:
+        worker = _TrialWorker(job)
+    except Exception:
+        conn.send(("fatal", None, traceback.format_exc()))
+        return
+    conn.send(("ready", None, None))
+    while True:
+        msg = conn.recv()
+        if msg is None:
+            break
+        spec = TrialSpec(**msg)
+        try:
+            rows, trial = worker.run(spec, on_attempt=lambda row: conn.send(("attempt", spec.index, row)))
+            conn.send(("trial", spec.index, trial))
+        except Exception:
+            conn.send(("error", spec.index, traceback.format_exc()))
+    worker.close()
+
+
+class WorkerCrash(RuntimeError):
+    pass
+
+
+def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
+              max_retries: int = 1) -> None:
+    """Run ``specs`` in ``workers`` processes (spawned, so each has its own simulator).
+
+    Callbacks run in this process, in arrival order: ``on_attempt(row)``,
+    ``on_trial(row)``, ``on_error(spec, message, retries)`` (the final failure of a trial).
+    Attempt rows of a trial that later fails are discarded by the caller (the
+    trial row is what makes a trial count).
+    """
+    if workers <= 1:
+        _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries)
+        return
+    ctx = mp.get_context("spawn")
+    pending = list(specs)
+    retries: dict[int, int] = {}
+    busy: dict = {}   # conn -> (process, spec or None)
+    procs: list = []
+
+    def spawn():
+        parent, child = ctx.Pipe()
+        p = ctx.Process(target=_worker_main, args=(child, job), daemon=True)
+        p.start()
+        child.close()
+        busy[parent] = (p, None)
+        procs.append(p)
+        return parent
+
+    def fail(spec: TrialSpec, message: str) -> None:
+        n = retries.get(spec.index, 0)
+        if n < max_retries:
+            retries[spec.index] = n + 1
+            pending.insert(0, spec)
+        else:
+            on_error(spec, message, n)
+
+    def feed(conn) -> None:
+        p, _ = busy[conn]
+        if pending:
+            spec = pending.pop(0)
+            busy[conn] = (p, spec)
+            conn.send(spec.to_dict())
+        else:
+            conn.send(None)
+            busy.pop(conn)
+
+    for _ in range(min(workers, len(specs))):
+        spawn()
+    try:
+        while busy:
+            conns = list(busy)
+            sentinels = {busy[c][0].sentinel: c for c in conns}
+            ready = wait(conns + list(sentinels))
+            for r in ready:
+                conn = sentinels.get(r, r)
+                if conn not in busy:
+                    continue
+                p, spec = busy[conn]
+                try:
+                    if r in sentinels and not conn.poll():
+                        raise EOFError
+                    kind, index, payload = conn.recv()
+                except (EOFError, ConnectionError, OSError):
+                    # the worker died (crash, kill, segfault): its trial is an error; replace the worker
+                    busy.pop(conn)
+                    p.join(timeout=1)
+                    code = p.exitcode
+                    if spec is not None:
+                        fail(spec, f"worker process died (exit code {code}) during trial {spec.index}")
+                    if pending:
+                        feed(spawn())
+                    continue
+                if kind == "fatal":
+                    raise WorkerCrash(f"a worker could not start:\n{payload}")
+                if kind == "ready":
+                    feed(conn)
+                elif kind == "attempt":
+                    on_attempt(payload)
+                elif kind == "trial":
+                    payload["retries"] = retries.get(index, 0)
+                    on_trial(payload)
+                    feed(conn)
+                elif kind == "error":
+                    fail(spec, payload)
+                    feed(conn)
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+            p.join(timeout=2)
+
+
+def _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries) -> None:
+    """One worker: still a separate process per run, so a segfault cannot take the runner down."""
+    if os.environ.get("SBGRASP_INLINE") == "1":
+        worker = _TrialWorker(job)
+        try:
+            for spec in specs:
+                for k in range(max_retries + 1):
+                    try:
+                        rows, trial = worker.run(spec, on_attempt=on_attempt)
+                        trial["retries"] = k
+                        on_trial(trial)
+                        break
+                    except Exception:
+                        if k == max_retries:
+                            on_error(spec, traceback.format_exc(), k)
+        finally:
+            worker.close()
+        return
+    # a single subprocess worker, with the same crash handling as the pool
+    _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries)
+
+
+def _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries) -> None:
+    ctx = mp.get_context("spawn")
+    pending = list(specs)
+    retries: dict[int, int] = {}
+    while pending:
+        parent, child = ctx.Pipe()
+        p = ctx.Process(target=_worker_main, args=(child, job), daemon=True)
+        p.start()
+        child.close()
+        current = None
+        try:
+            while True:
+                if not parent.poll(None) and not p.is_alive():
+                    raise EOFError
+                kind, index, payload = parent.recv()
+                if kind == "fatal":
+                    raise WorkerCrash(f"the worker could not start:\n{payload}")
+                if kind in ("ready", "trial", "error"):
+                    if kind == "trial":
+                        payload["retries"] = retries.get(index, 0)
+                        on_trial(payload)
+                    elif kind == "error":
+                        _retry_or_fail(current, payload, retries, pending, on_error, max_retries)
+                    if not pending:
+                        parent.send(None)
+                        break
+                    current = pending.pop(0)
+                    parent.send(current.to_dict())
+                elif kind == "attempt":
+                    on_attempt(payload)
+        except (EOFError, ConnectionError, OSError):
+            p.join(timeout=1)
+            if current is not None:
+                _retry_or_fail(current, f"worker process died (exit code {p.exitcode}) during trial {current.index}",
+                               retries, pending, on_error, max_retries)
+        finally:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.terminate()
+
+
+def _retry_or_fail(spec, message, retries, pending, on_error, max_retries) -> None:
+    n = retries.get(spec.index, 0)
+    if n < max_retries:
+        retries[spec.index] = n + 1
+        pending.insert(0, spec)
+    else:
+        on_error(spec, message, n)
+
+
+def run_ray(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
+            address: str | None = None, max_retries: int = 1) -> None:
+    """Run trials as Ray tasks (a local Ray on loopback, or the cluster at ``address``).
+
+    Each task builds a worker for its trial; attempt rows come back with the trial.
+    A task whose process dies is retried once by Ray (``max_retries``).
+    """
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("the ray backend needs Ray: pip install 'sbgrasp[ray]'") from exc
+    started_here = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
+                     _node_ip_address="127.0.0.1")
+        started_here = True
+
+    @ray.remote(max_retries=max_retries, num_cpus=1)
+    def trial_task(job_dict, spec_dict):
+        worker = _TrialWorker(Job(**job_dict))
+        rows: list = []
+        try:
+            _, trial = worker.run(TrialSpec(**spec_dict), on_attempt=rows.append)
+        finally:
+            worker.close()
+        return rows, trial
+
+    import dataclasses
+
+    refs = {trial_task.remote(dataclasses.asdict(job), s.to_dict()): s for s in specs}
+    try:
+        remaining = list(refs)
+        while remaining:
+            done, remaining = ray.wait(remaining, num_returns=1)
+            for ref in done:
+                spec = refs[ref]
+                try:
+                    rows, trial = ray.get(ref)
+                except Exception as exc:  # task error or a worker that died past its retries
+                    on_error(spec, f"{type(exc).__name__}: {exc}", max_retries)
+                    continue
+                for row in rows:
+                    on_attempt(row)
+                on_trial(trial)
+    finally:
+        if started_here:
+            ray.shutdown()

@@ -1,0 +1,170 @@
+"""The trial runner: a protocol x a detector -> results directory (config, JSON lines, summary, report).
+
+Every attempt row is appended and flushed the moment it arrives, so a killed run
+loses nothing that was finished; ``resume=True`` skips finished trials and never
+duplicates one. The summary does not depend on the backend or worker count
+(trials are independent and seeded from the protocol alone).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import platform
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from sbgrasp.trials.backends import Job, run_local, run_ray
+from sbgrasp.trials.protocol import Protocol, trial_list
+from sbgrasp.trials.results import ResultsWriter, load_config, prepare_resume
+
+
+@dataclass
+class RunOptions:
+    """How to run: out directory, trial limit, workers, backend, videos, resume."""
+
+    out_dir: str
+    limit: int | None = None
+    workers: int = 1
+    backend: str = "local"          # local | ray
+    ray_address: str | None = None
+    video: str = "none"             # none | failures | all
+    resume: bool = False
+    detector_kwargs: dict = field(default_factory=dict)
+    progress: bool = True
+    report: bool = True
+
+
+def environment_config(protocol: Protocol) -> dict:
+    """Every physics / camera / gripper / attempt setting the protocol's trials run with."""
+    from sbgrasp.trials.episode import make_env
+
+    env = make_env(protocol)
+    try:
+        cfg = env.unwrapped.config_dict()
+        cfg["renderer"] = env.unwrapped.cell.camera.renderer
+    finally:
+        env.close()
+    return cfg
+
+
+def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
+    """Run (or resume) a protocol with a detector; returns the summary dict."""
+    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.trials.report import write_report
+    from sbgrasp.trials.summary import write_summary
+
+    out = Path(options.out_dir)
+    catalogue = load_catalogue()
+    specs = trial_list(protocol, catalogue, options.limit)
+    if not specs:
+        raise ValueError("the protocol yields no trials")
+    from sbgrasp import __version__
+    from sbgrasp.detectors.registry import load_detector
+
+    det = load_detector(detector, **options.detector_kwargs)  # fail fast on a bad detector spec
+    config = {
+        "protocol": protocol.to_dict(),
+        "detector": {"name": detector, "kwargs": options.detector_kwargs,
+                     "privileged": bool(getattr(det, "privileged", False))},
+        "env": environment_config(protocol),
+        "trials_requested": len(specs),
+        "sbgrasp_version": __version__,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "started": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "backend": options.backend,
+        "workers": options.workers,
+        "video": options.video,
+    }
+    done: set[int] = set()
+    if options.resume and (out / "config.json").exists():
+        old = load_config(out)
+        if old.get("protocol") != config["protocol"] or old.get("detector", {}).get("name") != detector:
+            raise ValueError(f"cannot resume {out}: it holds a run of a different protocol or detector")
+        done = prepare_resume(out)
+    elif (out / "attempts.jsonl").exists() and not options.resume:
+        raise FileExistsError(f"{out} already holds results; pass --resume to continue it or choose another --out")
+    writer = ResultsWriter(out)
+    if not done:
+        writer.write_config(config)
+    todo = [s for s in specs if s.index not in done]
+    job = Job(protocol=protocol.to_dict(), detector=detector, detector_kwargs=options.detector_kwargs,
+              video=options.video, video_dir=str(out / "videos"))
+    progress = _Progress(len(specs), len(done), protocol.kind, enabled=options.progress)
+
+    def on_attempt(row: dict) -> None:
+        writer.append_attempt(row)
+        progress.attempt(row)
+
+    def on_trial(row: dict) -> None:
+        writer.append_trial(row)
+        progress.trial(row)
+
+    def on_error(spec, message: str, retries: int) -> None:
+        writer.append_trial({"trial": spec.index, "seed": spec.seed, "kind": spec.kind, "status": "error",
+                             "error": message[-4000:], "retries": retries, "objects": [], "objects_placed": 0,
+                             "removed": [], "objects_removed": 0, "attempts": 0, "successes": 0, "wall_s": 0.0,
+                             "pose_index": spec.pose_index, "object": spec.object_name})
+        progress.error(spec, message)
+
+    try:
+        if todo:
+            if options.backend == "ray":
+                run_ray(job, todo, options.workers, on_attempt, on_trial, on_error, address=options.ray_address)
+            elif options.backend == "local":
+                run_local(job, todo, options.workers, on_attempt, on_trial, on_error)
+            else:
+                raise ValueError(f"backend must be 'local' or 'ray', got {options.backend!r}")
+    finally:
+        writer.close()
+        progress.close()
+    summary = write_summary(out)
+    if options.report:
+        write_report(out)
+    return summary
+
+
+class _Progress:
+    """A tqdm bar over trials with the running SR (and SCR for clutter)."""
+
+    def __init__(self, total: int, done: int, kind: str, enabled: bool = True):
+        self.kind = kind
+        self.attempts = self.successes = self.placed = self.removed = 0
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=done, unit="trial", dynamic_ncols=True,
+                            disable=not sys.stderr.isatty() and os.environ.get("SBGRASP_PROGRESS") != "1")
+
+    def attempt(self, row: dict) -> None:
+        self.attempts += 1
+        self.successes += bool(row.get("success"))
+        self._post()
+
+    def trial(self, row: dict) -> None:
+        self.placed += row.get("objects_placed", 0)
+        self.removed += row.get("objects_removed", 0)
+        if self.bar is not None:
+            self.bar.update(1)
+        self._post()
+
+    def error(self, spec, message: str) -> None:
+        if self.bar is not None:
+            self.bar.update(1)
+            self.bar.write(f"trial {spec.index} failed: {message.strip().splitlines()[-1] if message.strip() else message}")
+
+    def _post(self) -> None:
+        if self.bar is None:
+            return
+        sr = self.successes / self.attempts if self.attempts else 0.0
+        post = {"SR": f"{sr:.0%}", "att": self.attempts}
+        if self.kind == "clutter" and self.placed:
+            post["SCR"] = f"{self.removed / self.placed:.0%}"
+        self.bar.set_postfix(post, refresh=False)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
