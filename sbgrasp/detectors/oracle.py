@@ -36,7 +36,7 @@ class OracleDetector:
     name: str = "oracle"
     spacing_m: float = 0.003
     seed: int = 0
-    sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(num_seeds=200, max_collision_points=0))
+    sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(num_seeds=80, max_collision_points=0, min_quality=0.9, unseen_contact_quality=0.0))
     privileged: bool = True
 
     def detect(self, inp: DetectorInput) -> np.ndarray:

@@ -27,11 +27,11 @@ def _builtin() -> None:
 
     register_detector("antipodal", AntipodalDetector)
     register_detector("oracle", OracleDetector)
-    try:  # the learned detectors register themselves when their module is present
-        from sbgrasp.detectors import learned  # noqa: F401
-    except ModuleNotFoundError as exc:
-        if exc.name != "sbgrasp.detectors.learned":
-            raise
+    import importlib.util
+
+    # the learned detectors (torch) register themselves when their module is part of the package
+    if importlib.util.find_spec("sbgrasp.detectors.learned") is not None:
+        importlib.import_module("sbgrasp.detectors.learned")
 
 
 def available_detectors() -> list[str]:

@@ -30,17 +30,25 @@ class SamplerConfig:
     """Sampler settings (metres, radians).
 
     num_seeds: surface points tried; tilts_rad: approach tilts from straight down;
-    num_angles: in-plane angles over pi; depths_m: fingertip depths tried (deepest safe kept);
+    num_angles: in-plane angles over pi; depths_m: fingertip depths (the deepest one that keeps
+    the fingers clear of the table is used, down to min_depth_m); min_quality: the least
+    cosine between a contact normal and the closing axis (0.8 ~ friction mu 0.75);
+    unseen_contact_quality: assumed for a contact side the cloud does not show;
     width_margin_m: added to the slab width; gap_m: a gap that splits two objects in a slab;
     max_collision_points: cloud points tolerated inside a finger (noise); min_slab_points:
     points needed between the pads; table_clearance_m: fingertips above the table.
     """
 
-    num_seeds: int = 160
-    tilts_rad: tuple = (0.0, 0.35, 0.7)
+    num_seeds: int = 60
+    tilts_rad: tuple = (0.0, 0.45)
     tilt_azimuths: int = 4
     num_angles: int = 8
     depths_m: tuple = (0.01, 0.02, 0.03, 0.04)
+    min_depth_m: float = 0.004
+    min_quality: float = 0.8
+    contact_band_m: float = 0.004
+    unseen_contact_quality: float = 0.8
+    max_approach_facing: float = 0.8
     width_margin_m: float = 0.02
     gap_m: float = 0.008
     neighbourhood_m: float = 0.09
@@ -130,57 +138,80 @@ def sample_grasps(points: np.ndarray, normals: np.ndarray, table_z: float, rng: 
     return arr[: cfg.max_grasps]
 
 
+def _slab_run(x, y, in_height, depth, cfg: SamplerConfig):
+    """(y_lo, y_hi, count) of the contiguous run of slab points around y = 0, or None."""
+    in_x = (x > depth - PAD_LENGTH_M) & (x < depth)
+    slab = in_height & in_x & (np.abs(y) < MAX_WIDTH_M / 2 + PAD_THICKNESS_M)
+    ys = np.sort(y[slab])
+    if len(ys) < cfg.min_slab_points:
+        return None
+    gaps = np.flatnonzero(np.diff(ys) > cfg.gap_m)
+    starts = np.concatenate([[0], gaps + 1])
+    ends = np.concatenate([gaps, [len(ys) - 1]])
+    k = min(int(np.searchsorted(ys[ends], -1e-9)), len(starts) - 1)
+    y_lo, y_hi = ys[starts[k]], ys[ends[k]]
+    if not (y_lo <= 2e-3 and y_hi >= -2e-3):
+        return None
+    return y_lo, y_hi, ends[k] - starts[k] + 1, in_x
+
+
 def _evaluate_hand(local, nloc, R, p, table_z, cfg: SamplerConfig):
+    """Best grasp (score, row) for hand rotation R at seed p, or None."""
     x, y, z = local[:, 0], local[:, 1], local[:, 2]
     in_height = np.abs(z) < PAD_HALF_HEIGHT_M
-    best = None
-    for depth in sorted(cfg.depths_m, reverse=True):
-        in_x = (x > depth - PAD_LENGTH_M) & (x < depth)
-        slab = in_height & in_x & (np.abs(y) < MAX_WIDTH_M / 2 + PAD_THICKNESS_M)
-        ys = np.sort(y[slab])
-        if len(ys) < cfg.min_slab_points:
+    depth = max(cfg.depths_m)
+    run = _slab_run(x, y, in_height, depth, cfg)
+    if run is None:
+        return None
+    width = min(MAX_WIDTH_M, run[1] - run[0] + cfg.width_margin_m)
+    # deepest fingertip depth that keeps every finger corner above the table
+    corners0 = _finger_corners(width, 0.0) @ R.T
+    a_z = R[2, 0]
+    lowest0 = corners0[:, 2].min() + p[2]
+    if a_z < -1e-6:
+        depth = min(depth, (lowest0 - table_z - cfg.table_clearance_m) / -a_z)
+    elif lowest0 < table_z + cfg.table_clearance_m:
+        return None
+    for d in (depth, 0.5 * depth):
+        if d < cfg.min_depth_m:
+            return None
+        run = _slab_run(x, y, in_height, d, cfg)
+        if run is None:
             continue
-        # the contiguous run of slab points that contains the seed (y = 0)
-        gaps = np.flatnonzero(np.diff(ys) > cfg.gap_m)
-        starts = np.concatenate([[0], gaps + 1])
-        ends = np.concatenate([gaps, [len(ys) - 1]])
-        k = np.searchsorted(ys[ends], -1e-9)
-        k = min(k, len(starts) - 1)
-        y_lo, y_hi = ys[starts[k]], ys[ends[k]]
-        if not (y_lo <= 1e-3 and y_hi >= -1e-3):
-            continue
-        extent = y_hi - y_lo
-        width = extent + cfg.width_margin_m
-        if width > MAX_WIDTH_M or ends[k] - starts[k] + 1 < cfg.min_slab_points:
+        y_lo, y_hi, count, in_x = run
+        width = run[1] - run[0] + cfg.width_margin_m
+        if width > MAX_WIDTH_M or count < cfg.min_slab_points:
             continue
         yc = 0.5 * (y_lo + y_hi)
         yr = y - yc
-        # fingers sweep from the open width down to the object: nothing may be in their boxes
         finger = in_height & in_x & (np.abs(yr) > width / 2 - 1e-4) & (np.abs(yr) < width / 2 + PAD_THICKNESS_M)
-        palm = ((x <= depth - PAD_LENGTH_M) & (x > depth - PAD_LENGTH_M - PALM_DEPTH_M)
+        palm = ((x <= d - PAD_LENGTH_M) & (x > d - PAD_LENGTH_M - PALM_DEPTH_M)
                 & (np.abs(yr) < PALM_HALF_WIDTH_M) & (np.abs(z) < PALM_HALF_HEIGHT_M))
         if finger.sum() > cfg.max_collision_points or palm.sum() > cfg.max_collision_points:
             continue
         t = p + R[:, 1] * yc
-        corners = _finger_corners(width, depth) @ R.T + t
-        if corners[:, 2].min() < table_z + cfg.table_clearance_m:
+        if (_finger_corners(width, d) @ R.T + t)[:, 2].min() < table_z + cfg.table_clearance_m - 1e-6:
             continue
         # antipodal quality: contact normals at the two slab ends facing out along -y and +y
-        run = slab & (y >= y_lo - 1e-6) & (y <= y_hi + 1e-6)
-        lo_side = run & (y < y_lo + 0.004)
-        hi_side = run & (y > y_hi - 0.004)
-        q_lo = float(np.clip(-nloc[lo_side, 1].mean(), 0, 1)) if lo_side.any() else 0.3
-        q_hi = float(np.clip(nloc[hi_side, 1].mean(), 0, 1)) if hi_side.any() else 0.3
+        # contacts are side-facing surface: points whose normal faces the approach (top faces) are not
+        member = (in_height & in_x & (y >= y_lo - 1e-6) & (y <= y_hi + 1e-6)
+                  & (np.abs(nloc[:, 0]) < cfg.max_approach_facing))
+        lo_side = member & (y < y_lo + cfg.contact_band_m)
+        hi_side = member & (y > y_hi - cfg.contact_band_m)
+        # the best-aligned normals of each contact band (edges of the faces at the band are ignored)
+        q_lo = (float(np.clip(np.percentile(-nloc[lo_side, 1], 80), 0, 1)) if lo_side.any()
+                else cfg.unseen_contact_quality)
+        q_hi = (float(np.clip(np.percentile(nloc[hi_side, 1], 80), 0, 1)) if hi_side.any()
+                else cfg.unseen_contact_quality)
         quality = min(q_lo, q_hi)
-        if quality < 0.3:
-            continue
+        if quality < cfg.min_quality:
+            return None
         upright = float(-R[2, 0])   # 1 for straight down
-        score = quality * (0.6 + 0.4 * upright) * (0.8 + 0.2 * depth / max(cfg.depths_m))
+        score = quality * (0.6 + 0.4 * upright) * (0.7 + 0.3 * min(1.0, d / 0.02))
         row = np.zeros(GRASP_ARRAY_LEN)
-        row[0], row[1], row[2], row[3] = score, width, 0.02, depth
+        row[0], row[1], row[2], row[3] = score, width, 0.02, d
         row[4:13] = R.reshape(9)
         row[13:16] = t
         row[16] = -1
-        best = (score, row)
-        break  # the deepest safe depth wins
-    return best
+        return score, row
+    return None
