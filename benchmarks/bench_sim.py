@@ -94,7 +94,7 @@ def main() -> None:
         _, _, _, _, info = env.step(g)
         t_attempt = time.perf_counter() - t2
         rows.append({"object": name, "reset_settle_s": t_reset, "render_s": t_render, "attempt_s": t_attempt,
-                     "outcome": info["outcome"], "phases_s": info.get("timings_s", {}),
+                     "outcome": info["outcome"], "phases_s": genv.last_attempt.timings_s,
                      "total_s": t_reset + t_render + t_attempt})
     out["isolated_trials"] = rows
     out["isolated_trial_mean_s"] = float(np.mean([r["total_s"] for r in rows]))
@@ -116,7 +116,7 @@ def main() -> None:
         obs = genv._observe()
         split["render_s"] += time.perf_counter() - t1
         _, _, term, trunc, info = env.step(g)
-        ph = info.get("timings_s", {})
+        ph = genv.last_attempt.timings_s
         split["ik_motion_s"] += ph.get("ik", 0) + ph.get("motion", 0)
         split["lift_hold_s"] += ph.get("lift", 0)
         split["grip_s"] += ph.get("grip", 0)

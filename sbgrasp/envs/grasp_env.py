@@ -165,6 +165,7 @@ class GraspEnv(gym.Env):
         self.action_space = spaces.Box(low, high, dtype=np.float32)
         self._seed = 0
         self._obs_count = 0
+        self.last_attempt = None
         self.attempts = 0
         self.successes = 0
         self.removed: list[str] = []
@@ -206,6 +207,7 @@ class GraspEnv(gym.Env):
                                config=self.cell_config.attempt,
                                rng=np.random.default_rng([self._seed, 2, self.attempts]))
         self.attempts += 1
+        self.last_attempt = result  # AttemptResult with wall-clock timings per phase
         lifted_name = None
         if result.success:
             self.successes += 1
@@ -330,8 +332,8 @@ class GraspEnv(gym.Env):
         }
         if result is not None:
             info["detail"] = result.detail
-            info["timings_s"] = result.timings_s
             info["sim_time_s"] = result.sim_time_s
+        # wall-clock timings are not part of info (it must be reproducible): see ``last_attempt``
         return info
 
     def config_dict(self) -> dict:

@@ -544,6 +544,8 @@ def _decide(world: "World", requested: str) -> RendererState:
         return RendererState("tiny", reason=f"loading the eglRenderer plugin raised {exc!r}")
     if pid < 0:
         return RendererState("tiny", reason="the eglRenderer plugin failed to load (no EGL / libGL?)")
+    # the plugin's shadow map depends on what was rendered before: frames must not
+    world.pb.configureDebugVisualizer(world.pb.COV_ENABLE_SHADOWS, 0)
     return RendererState("egl", plugin_id=pid, reason="eglRenderer plugin loaded")
 
 
@@ -652,7 +654,8 @@ class Camera:
         renderer = pb.ER_TINY_RENDERER if self.renderer == "tiny" else pb.ER_BULLET_HARDWARE_OPENGL
         t0 = time.perf_counter()
         _, _, rgba, depth_buffer, seg = pb.getCameraImage(
-            W, H, viewMatrix=self._view, projectionMatrix=self._proj, renderer=renderer, flags=flags
+            W, H, viewMatrix=self._view, projectionMatrix=self._proj, renderer=renderer, flags=flags,
+            shadow=0,  # shadow maps depend on render history in the EGL plugin: keep frames reproducible
         )
         buf = np.asarray(depth_buffer, dtype=np.float64).reshape(H, W)
         depth = linearize_depth(buf, cfg.near_m, cfg.far_m)

@@ -103,6 +103,7 @@ class Cell:
                                         np.arctan2(by, bx))
         self.q_bin = self.q_home
         self.reset_robot()
+        self._warm_renderer(frames=2)
 
     def _load_static(self) -> None:
         robots = paths.robots_dir()
@@ -129,6 +130,13 @@ class Cell:
         self.world.reset()
         self._load_static()
         self.reset_robot()
+
+    def _warm_renderer(self, frames: int = 1) -> None:
+        """The EGL plugin's first two images of a client lack the shadows that later ones have
+        (measured): render them here, once per World, so every observation is rendered alike."""
+        if self.camera.renderer == "egl":
+            for _ in range(frames):
+                self.camera.render_clean()
 
     def _solve_fixed(self, position: np.ndarray, yaw: float) -> np.ndarray:
         T = np.eye(4)

@@ -105,7 +105,7 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         if info["outcome"] == "success" and lifted:
             target = lifted
         timings = {"detect": detect_s, "render": render_s, "select": select_s}
-        timings.update({k: float(v) for k, v in info.get("timings_s", {}).items()})
+        timings.update({k: float(v) for k, v in genv.last_attempt.timings_s.items()})
         row.update(target_object=target, scale_class=catalogue.get(target).scale_class if target else None,
                    outcome=info["outcome"], success=info["outcome"] == "success", lifted_object=lifted,
                    grasp=[float(x) for x in g_world], grasp_frame="world", grasp_width_m=float(g_world[1]),

@@ -1,0 +1,325 @@
+"""Paired comparison of two runs (e.g. baseline A against full detector B) on the same trials.
+
+Trials are paired by trial index *and* seed: the same index with another seed
+is a different scene and is not paired. Only trials with status "done" in both
+runs are paired. Differences are ``B - A``.
+
+- isolated: exact McNemar test on per-trial success of the first attempt, the
+  first-attempt SR difference, and the pooled SR difference (successes /
+  attempts over the paired trials) with a paired bootstrap interval;
+- clutter: paired bootstrap over scenes of pooled SR and SCR.
+
+Warnings (returned in ``result["warnings"]`` and printed to stderr) flag
+anything that makes the runs not comparable: a different protocol (any key),
+different env settings (physics, camera, gripper, ...; the keys are listed),
+different kinds, unmatched seeds or trials.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+
+from sbgrasp.trials.results import RunData, RunFormatError, json_safe, load_run
+from sbgrasp.trials.stats import mcnemar_exact, paired_bootstrap, paired_bootstrap_ratio
+from sbgrasp.trials.summary import summarize, trial_units
+
+N_BOOT = 10000
+SEED = 0
+_MAX_LISTED = 8
+
+
+def flatten(d, prefix: str = "") -> dict:
+    """Nested dicts as ``{"a.b.c": value}`` (lists are values)."""
+    out = {}
+    if isinstance(d, dict):
+        for k in sorted(d, key=str):
+            key = f"{prefix}.{k}" if prefix else str(k)
+            v = d[k]
+            if isinstance(v, dict) and v:
+                out.update(flatten(v, key))
+            else:
+                out[key] = v
+    else:
+        out[prefix] = d
+    return out
+
+
+def dict_differences(a: dict | None, b: dict | None, prefix: str = "") -> list[tuple[str, object, object]]:
+    """Keys whose values differ between two nested dicts: ``[(dotted_key, value_a, value_b)]``
+    (a key missing on one side has value ``"<missing>"``)."""
+    fa, fb = flatten(a or {}, prefix), flatten(b or {}, prefix)
+    diffs = []
+    for k in sorted(set(fa) | set(fb)):
+        va, vb = fa.get(k, "<missing>"), fb.get(k, "<missing>")
+        if va != vb:
+            diffs.append((k, va, vb))
+    return diffs
+
+
+def _short(v, n: int = 40) -> str:
+    s = json.dumps(v) if not isinstance(v, str) else v
+    return s if len(s) <= n else s[: n - 3] + "..."
+
+
+def _fmt_diffs(diffs) -> str:
+    shown = [f"{k} ({_short(va)} vs {_short(vb)})" for k, va, vb in diffs[:_MAX_LISTED]]
+    more = f", and {len(diffs) - _MAX_LISTED} more" if len(diffs) > _MAX_LISTED else ""
+    return ", ".join(shown) + more
+
+
+def _fmt_ids(ids) -> str:
+    ids = sorted(ids)
+    s = ", ".join(str(i) for i in ids[:_MAX_LISTED])
+    return s + (f", ... ({len(ids)} in all)" if len(ids) > _MAX_LISTED else "")
+
+
+def _run_figures(summary: dict) -> dict:
+    keys = ("protocol", "kind", "detector", "run_dir", "started", "trials", "trials_errored", "attempts",
+            "successes", "sr", "sr_ci95", "first_attempt_sr", "first_attempt_sr_ci95", "objects_placed",
+            "objects_removed", "scr", "scr_ci95", "scr_scene_mean", "per_scale_class")
+    return {k: summary[k] for k in keys if k in summary}
+
+
+def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
+                   n_boot: int = N_BOOT, seed: int = SEED) -> dict:
+    """:func:`compare_runs` on already loaded runs."""
+    warnings_: list[str] = []
+    notes: list[str] = []
+
+    pdiff = dict_differences(run_a.protocol, run_b.protocol, "protocol")
+    if pdiff:
+        warnings_.append(f"protocols differ in {len(pdiff)} key(s): {_fmt_diffs(pdiff)}")
+    env_a, env_b = run_a.config.get("env"), run_b.config.get("env")
+    if env_a is None or env_b is None:
+        if not (env_a is None and env_b is None):
+            warnings_.append(f"env settings recorded in only one run (A: {env_a is not None}, B: {env_b is not None})")
+        else:
+            notes.append("neither run recorded env settings; physics/camera equality cannot be checked")
+    else:
+        ediff = dict_differences(env_a, env_b, "env")
+        if ediff:
+            warnings_.append(f"env settings (physics/camera/...) differ in {len(ediff)} key(s): {_fmt_diffs(ediff)}")
+    va, vb = run_a.config.get("sbgrasp_version"), run_b.config.get("sbgrasp_version")
+    if va != vb:
+        notes.append(f"sbgrasp versions differ (A: {va}, B: {vb})")
+    if run_a.detector_name == run_b.detector_name:
+        notes.append(f"both runs use the same detector name {run_a.detector_name!r}")
+
+    kind = run_a.kind
+    if run_a.kind != run_b.kind:
+        warnings_.append(f"kinds differ (A: {run_a.kind}, B: {run_b.kind}); no paired test is possible")
+
+    units_a = {u["trial"]: u for u in trial_units(run_a)}
+    units_b = {u["trial"]: u for u in trial_units(run_b)}
+    seeds_a = {int(t["trial"]): t.get("seed") for t in run_a.trials}
+    seeds_b = {int(t["trial"]): t.get("seed") for t in run_b.trials}
+    common = sorted(set(seeds_a) & set(seeds_b))
+    seed_mismatch = [i for i in common if seeds_a[i] != seeds_b[i]]
+    if seed_mismatch:
+        warnings_.append(f"{len(seed_mismatch)} trial(s) have the same index but different seeds and are not paired: "
+                         f"{_fmt_ids(seed_mismatch)}")
+    only_a = sorted(set(seeds_a) - set(seeds_b))
+    only_b = sorted(set(seeds_b) - set(seeds_a))
+    if only_a:
+        warnings_.append(f"{len(only_a)} finished trial(s) of A have no counterpart in B: {_fmt_ids(only_a)}")
+    if only_b:
+        warnings_.append(f"{len(only_b)} finished trial(s) of B have no counterpart in A: {_fmt_ids(only_b)}")
+    matched = [i for i in common if seeds_a[i] == seeds_b[i]]
+    errored = [i for i in matched if i not in units_a or i not in units_b]
+    if errored:
+        warnings_.append(f"{len(errored)} matched trial(s) errored in A or B and are left out of the paired tests: "
+                         f"{_fmt_ids(errored)}")
+    pairs = [(units_a[i], units_b[i]) for i in matched if i in units_a and i in units_b]
+    if run_a.kind != run_b.kind:
+        pairs = []
+    if not pairs and run_a.kind == run_b.kind:
+        warnings_.append("no paired trials (same index and seed, done in both runs): no paired test")
+
+    result: dict = {
+        "kind": kind if run_a.kind == run_b.kind else None,
+        "a": _run_figures(summarize(run_a)),
+        "b": _run_figures(summarize(run_b)),
+        "n_pairs": len(pairs),
+        "paired_trials": [ua["trial"] for ua, _ in pairs],
+        "unpaired": {"seed_mismatch": seed_mismatch, "only_a": only_a, "only_b": only_b, "errored": errored},
+        "protocol_differences": [list(d) for d in pdiff],
+        "warnings": warnings_,
+        "notes": notes,
+        "tests": {},
+        "bootstrap": {"n_boot": n_boot, "seed": seed},
+    }
+
+    if pairs:
+        sa = [ua["successes"] for ua, _ in pairs]
+        na = [ua["attempts"] for ua, _ in pairs]
+        sb = [ub["successes"] for _, ub in pairs]
+        nb = [ub["attempts"] for _, ub in pairs]
+        tests = result["tests"]
+        if sum(na) and sum(nb):
+            diff, lo, hi, p = paired_bootstrap_ratio(sa, na, sb, nb, n_boot=n_boot, seed=seed)
+            tests["sr"] = {"a": sum(sa) / sum(na), "b": sum(sb) / sum(nb), "diff": diff, "ci95": [lo, hi],
+                           "p": p, "test": "paired bootstrap over trials" if kind == "isolated"
+                           else "paired bootstrap over scenes",
+                           "a_counts": [sum(sa), sum(na)], "b_counts": [sum(sb), sum(nb)]}
+        if kind == "isolated":
+            fa = [1.0 if ua["first_success"] else 0.0 for ua, _ in pairs]
+            fb = [1.0 if ub["first_success"] else 0.0 for _, ub in pairs]
+            b_disc = sum(1 for x, y in zip(fa, fb) if x and not y)
+            c_disc = sum(1 for x, y in zip(fa, fb) if y and not x)
+            diff, lo, hi, _ = paired_bootstrap(fa, fb, n_boot=n_boot, seed=seed)
+            tests["first_attempt_sr"] = {
+                "a": sum(fa) / len(fa), "b": sum(fb) / len(fb), "diff": diff, "ci95": [lo, hi],
+                "p": mcnemar_exact(b_disc, c_disc), "test": "exact McNemar (CI: paired bootstrap)",
+                "a_only_success": b_disc, "b_only_success": c_disc,
+                "both_success": sum(1 for x, y in zip(fa, fb) if x and y),
+                "both_fail": sum(1 for x, y in zip(fa, fb) if not x and not y),
+            }
+        elif kind == "clutter":
+            ra = [ua["objects_removed"] for ua, _ in pairs]
+            pa = [ua["objects_placed"] for ua, _ in pairs]
+            rb = [ub["objects_removed"] for _, ub in pairs]
+            pb = [ub["objects_placed"] for _, ub in pairs]
+            if pa != pb:
+                warnings_.append("paired scenes have different numbers of objects placed in A and B "
+                                 "(scene generation depends on the detector?)")
+            if sum(pa) and sum(pb):
+                diff, lo, hi, p = paired_bootstrap_ratio(ra, pa, rb, pb, n_boot=n_boot, seed=seed)
+                tests["scr"] = {"a": sum(ra) / sum(pa), "b": sum(rb) / sum(pb), "diff": diff, "ci95": [lo, hi],
+                                "p": p, "test": "paired bootstrap over scenes",
+                                "a_counts": [sum(ra), sum(pa)], "b_counts": [sum(rb), sum(pb)]}
+        if len(pairs) < 10:
+            notes.append(f"only {len(pairs)} pairs: bootstrap intervals and p-values are unreliable this small")
+
+    if not quiet:
+        for w in warnings_:
+            print(f"WARNING: {w}", file=sys.stderr)
+    return json_safe(result)
+
+
+def compare_runs(dir_a: str | os.PathLike, dir_b: str | os.PathLike, *, quiet: bool = False,
+                 n_boot: int = N_BOOT, seed: int = SEED) -> dict:
+    """Compare run B against run A (differences are B - A); see the module docstring.
+
+    Returns a dict with: kind, a / b (each run's own figures: SR with CI, SCR, ...),
+    n_pairs, paired_trials, unpaired (seed_mismatch, only_a, only_b, errored),
+    protocol_differences, warnings, notes, tests ({"sr", "first_attempt_sr" | "scr"}:
+    each with a, b (on the paired trials), diff, ci95, p, test). Warnings are also
+    printed to stderr unless ``quiet``.
+    """
+    run_a = load_run(dir_a)
+    run_b = load_run(dir_b)
+    return compare_loaded(run_a, run_b, quiet=quiet, n_boot=n_boot, seed=seed)
+
+
+# --------------------------------------------------------------------------- formatting
+
+
+def _pct(x) -> str:
+    return "-" if x is None else f"{100 * x:.1f}%"
+
+
+def _ci(ci) -> str:
+    return "" if not ci or ci[0] is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+
+def _diff_ci(diff, ci) -> str:
+    if diff is None:
+        return "-"
+    s = f"{100 * diff:+.1f} pp"
+    if ci and ci[0] is not None and ci[1] is not None:
+        s += f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
+    return s
+
+
+def _p(p) -> str:
+    if p is None:
+        return "-"
+    return f"{p:.4f}" if p > 1e-4 else "<=0.0001"
+
+
+_TEST_LABELS = {"sr": "SR (pooled)", "first_attempt_sr": "SR first attempt", "scr": "SCR"}
+
+
+def format_comparison(result: dict) -> str:
+    """A readable plain-text table of a :func:`compare_runs` result."""
+    a, b = result["a"], result["b"]
+    lines = [
+        f"A: {a.get('detector')}  ({a.get('run_dir')})",
+        f"B: {b.get('detector')}  ({b.get('run_dir')})",
+        f"protocol: A {a.get('protocol')} / B {b.get('protocol')}   kind: {result.get('kind') or 'mismatch'}"
+        f"   paired trials: {result['n_pairs']}",
+    ]
+    for w in result.get("warnings", []):
+        lines.append(f"WARNING: {w}")
+    for n in result.get("notes", []):
+        lines.append(f"note: {n}")
+    lines.append("")
+
+    rows = [("run figures", "A", "B", "", "", "")]
+    rows.append(("trials (errored)", f"{a.get('trials')} ({a.get('trials_errored')})",
+                 f"{b.get('trials')} ({b.get('trials_errored')})", "", "", ""))
+    rows.append(("SR [95% Wilson]", f"{_pct(a.get('sr'))}{_ci(a.get('sr_ci95'))} ({a.get('successes')}/{a.get('attempts')})",
+                 f"{_pct(b.get('sr'))}{_ci(b.get('sr_ci95'))} ({b.get('successes')}/{b.get('attempts')})", "", "", ""))
+    if "first_attempt_sr" in a or "first_attempt_sr" in b:
+        rows.append(("SR first attempt", f"{_pct(a.get('first_attempt_sr'))}{_ci(a.get('first_attempt_sr_ci95'))}",
+                     f"{_pct(b.get('first_attempt_sr'))}{_ci(b.get('first_attempt_sr_ci95'))}", "", "", ""))
+    if "scr" in a or "scr" in b:
+        rows.append(("SCR [95% Wilson]",
+                     f"{_pct(a.get('scr'))}{_ci(a.get('scr_ci95'))} ({a.get('objects_removed')}/{a.get('objects_placed')})",
+                     f"{_pct(b.get('scr'))}{_ci(b.get('scr_ci95'))} ({b.get('objects_removed')}/{b.get('objects_placed')})",
+                     "", "", ""))
+    table1 = _table(rows, ncols=3)
+
+    rows2 = [("paired test", "A", "B", "B - A [95% CI]", "p", "test")]
+    for key in ("first_attempt_sr", "sr", "scr"):
+        t = result.get("tests", {}).get(key)
+        if not t:
+            continue
+        rows2.append((_TEST_LABELS[key], _pct(t["a"]), _pct(t["b"]), _diff_ci(t["diff"], t["ci95"]),
+                      _p(t["p"]), t["test"]))
+        if key == "first_attempt_sr":
+            rows2.append(("  discordant", f"A only {t['a_only_success']}", f"B only {t['b_only_success']}",
+                          f"both ok {t['both_success']}, both fail {t['both_fail']}", "", ""))
+    lines.append(table1)
+    lines.append("")
+    if len(rows2) > 1:
+        lines.append(_table(rows2, ncols=6))
+    else:
+        lines.append("no paired test (see warnings)")
+    return "\n".join(lines)
+
+
+def _table(rows, ncols: int) -> str:
+    rows = [tuple(str(c) for c in r[:ncols]) for r in rows]
+    widths = [max(len(r[i]) for r in rows) for i in range(ncols)]
+    out = []
+    for j, r in enumerate(rows):
+        out.append("  ".join(c.ljust(widths[i]) for i, c in enumerate(r)).rstrip())
+        if j == 0:
+            out.append("  ".join("-" * w for w in widths))
+    return "\n".join(out)
+
+
+def run_compare(args) -> int:
+    """CLI entry: ``args.a``, ``args.b`` (run dirs), ``args.json`` (bool); optional
+    ``args.report`` (path: also write a Markdown comparison report). Prints the table
+    (or the JSON result) to stdout, warnings to stderr; returns 0, or 1 when a run
+    cannot be read."""
+    try:
+        result = compare_runs(args.a, args.b)
+    except RunFormatError as exc:
+        print(f"sbgrasp: error: {exc}", file=sys.stderr)
+        return 1
+    if getattr(args, "json", False):
+        print(json.dumps(result, indent=2, allow_nan=False, default=str))
+    else:
+        print(format_comparison(result))
+    report = getattr(args, "report", None)
+    if report:
+        from sbgrasp.trials.report import write_comparison_report
+
+        path = write_comparison_report(result, report)
+        print(f"comparison report: {path}", file=sys.stderr)
+    return 0
