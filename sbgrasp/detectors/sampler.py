@@ -119,13 +119,9 @@ def sample_grasps(points: np.ndarray, normals: np.ndarray, table_z: float, rng: 
         idx = tree.query_ball_point(p, cfg.neighbourhood_m)
         Q = points[idx] - p
         NQ = normals[idx]
-        local = np.einsum("pk,mkj->mpj", Q, rots)          # (M, Pn, 3) coordinates in each hand frame
-        nloc = np.einsum("pk,mkj->mpj", NQ, rots)
-        best = None
-        for m in range(len(rots)):
-            g = _evaluate_hand(local[m], nloc[m], rots[m], p, table_z, cfg)
-            if g is not None and (best is None or g[0] > best[0]):
-                best = g
+        local = Q @ rots          # (M, Pn, 3): coordinates in each hand frame
+        nloc = NQ @ rots
+        best = _evaluate_seed(local, nloc, rots, p, table_z, cfg)
         if best is not None:
             row = best[1]
             if object_ids is not None:
@@ -138,80 +134,102 @@ def sample_grasps(points: np.ndarray, normals: np.ndarray, table_z: float, rng: 
     return arr[: cfg.max_grasps]
 
 
-def _slab_run(x, y, in_height, depth, cfg: SamplerConfig):
-    """(y_lo, y_hi, count) of the contiguous run of slab points around y = 0, or None."""
+def _slab_runs(x, y, z, depth, cfg: SamplerConfig):
+    """Per hand (rows of x, y, z: (M, P) hand-frame coordinates), the contiguous run of slab points
+    around y = 0 for fingertip depth ``depth`` (scalar or (M,)): (y_lo, y_hi, count, valid, in_x)."""
+    depth = np.broadcast_to(np.asarray(depth, dtype=np.float64), (x.shape[0],))[:, None]
     in_x = (x > depth - PAD_LENGTH_M) & (x < depth)
-    slab = in_height & in_x & (np.abs(y) < MAX_WIDTH_M / 2 + PAD_THICKNESS_M)
-    ys = np.sort(y[slab])
-    if len(ys) < cfg.min_slab_points:
-        return None
-    gaps = np.flatnonzero(np.diff(ys) > cfg.gap_m)
-    starts = np.concatenate([[0], gaps + 1])
-    ends = np.concatenate([gaps, [len(ys) - 1]])
-    k = min(int(np.searchsorted(ys[ends], -1e-9)), len(starts) - 1)
-    y_lo, y_hi = ys[starts[k]], ys[ends[k]]
-    if not (y_lo <= 2e-3 and y_hi >= -2e-3):
-        return None
-    return y_lo, y_hi, ends[k] - starts[k] + 1, in_x
+    slab = (np.abs(z) < PAD_HALF_HEIGHT_M) & in_x & (np.abs(y) < MAX_WIDTH_M / 2 + PAD_THICKNESS_M)
+    ys = np.sort(np.where(slab, y, np.inf), axis=1)
+    n = slab.sum(axis=1)
+    with np.errstate(invalid="ignore"):  # inf - inf past the last slab point
+        gap = np.diff(ys, axis=1) > cfg.gap_m
+    seg = np.concatenate([np.zeros((len(ys), 1), dtype=np.int64), np.cumsum(gap, axis=1)], axis=1)
+    # the segment of the first slab point at or beyond y = 0 (or the last one, if all are below)
+    k0 = np.minimum((ys < -1e-9).sum(axis=1), np.maximum(n - 1, 0))
+    seg0 = seg[np.arange(len(ys)), k0]
+    member = (seg == seg0[:, None]) & np.isfinite(ys)
+    y_lo = np.where(member, ys, np.inf).min(axis=1)
+    y_hi = np.where(member, ys, -np.inf).max(axis=1)
+    count = member.sum(axis=1)
+    valid = (n >= cfg.min_slab_points) & (count >= cfg.min_slab_points) & (y_lo <= 2e-3) & (y_hi >= -2e-3)
+    return y_lo, y_hi, count, valid, in_x
 
 
-def _evaluate_hand(local, nloc, R, p, table_z, cfg: SamplerConfig):
-    """Best grasp (score, row) for hand rotation R at seed p, or None."""
-    x, y, z = local[:, 0], local[:, 1], local[:, 2]
-    in_height = np.abs(z) < PAD_HALF_HEIGHT_M
-    depth = max(cfg.depths_m)
-    run = _slab_run(x, y, in_height, depth, cfg)
-    if run is None:
-        return None
-    width = min(MAX_WIDTH_M, run[1] - run[0] + cfg.width_margin_m)
-    # deepest fingertip depth that keeps every finger corner above the table
-    corners0 = _finger_corners(width, 0.0) @ R.T
-    a_z = R[2, 0]
-    lowest0 = corners0[:, 2].min() + p[2]
-    if a_z < -1e-6:
-        depth = min(depth, (lowest0 - table_z - cfg.table_clearance_m) / -a_z)
-    elif lowest0 < table_z + cfg.table_clearance_m:
-        return None
-    for d in (depth, 0.5 * depth):
-        if d < cfg.min_depth_m:
-            return None
-        run = _slab_run(x, y, in_height, d, cfg)
-        if run is None:
+def _band_quality(values: np.ndarray, mask: np.ndarray, unseen: float) -> np.ndarray:
+    """80th percentile of ``values`` over ``mask`` per row (``unseen`` where the mask is empty)."""
+    v = np.where(mask, values, np.nan)
+    has = mask.any(axis=1)
+    out = np.full(len(v), unseen)
+    if has.any():
+        out[has] = np.nanpercentile(v[has], 80, axis=1)
+    return np.clip(out, 0.0, 1.0)
+
+
+def _evaluate_seed(local, nloc, rots, p, table_z, cfg: SamplerConfig):
+    """Best (score, row) over all hand rotations at seed point ``p`` (vectorised), or None."""
+    x, y, z = local[..., 0], local[..., 1], local[..., 2]
+    M = len(rots)
+    dmax = max(cfg.depths_m)
+    y_lo, y_hi, count, valid, _ = _slab_runs(x, y, z, dmax, cfg)
+    width = np.minimum(MAX_WIDTH_M, y_hi - y_lo + cfg.width_margin_m)
+    # deepest fingertip depth keeping every finger corner above the table: corner z = p_z + c . R[2]
+    a_z = rots[:, 2, 0]
+    lateral = (np.abs(rots[:, 2, 1]) * (np.where(np.isfinite(width), width, 0.1) / 2 + PAD_THICKNESS_M)
+               + np.abs(rots[:, 2, 2]) * PAD_HALF_HEIGHT_M)
+    # for a downward approach (a_z < 0) the fingertip corners are lowest: p_z + d a_z - lateral
+    slack = p[2] - lateral - table_z - cfg.table_clearance_m
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d_table = np.where(a_z < -1e-6, slack / -a_z, np.where(slack >= 0, dmax, -1.0))
+    best = None
+    for scale in (1.0, 0.5):
+        d = np.minimum(dmax, d_table) * scale
+        ok = valid & (d >= cfg.min_depth_m)
+        if not ok.any():
             continue
-        y_lo, y_hi, count, in_x = run
-        width = run[1] - run[0] + cfg.width_margin_m
-        if width > MAX_WIDTH_M or count < cfg.min_slab_points:
+        y_lo, y_hi, count, v2, in_x = _slab_runs(x, y, z, np.where(ok, d, dmax), cfg)
+        w = y_hi - y_lo + cfg.width_margin_m
+        ok &= v2 & (w <= MAX_WIDTH_M)
+        if not ok.any():
             continue
         yc = 0.5 * (y_lo + y_hi)
-        yr = y - yc
-        finger = in_height & in_x & (np.abs(yr) > width / 2 - 1e-4) & (np.abs(yr) < width / 2 + PAD_THICKNESS_M)
-        palm = ((x <= d - PAD_LENGTH_M) & (x > d - PAD_LENGTH_M - PALM_DEPTH_M)
+        yr = y - np.where(ok, yc, 0.0)[:, None]
+        wh = np.where(ok, w, 0.0)[:, None] / 2
+        in_h = np.abs(z) < PAD_HALF_HEIGHT_M
+        finger = in_h & in_x & (np.abs(yr) > wh - 1e-4) & (np.abs(yr) < wh + PAD_THICKNESS_M)
+        dd = np.where(ok, d, dmax)[:, None]
+        palm = ((x <= dd - PAD_LENGTH_M) & (x > dd - PAD_LENGTH_M - PALM_DEPTH_M)
                 & (np.abs(yr) < PALM_HALF_WIDTH_M) & (np.abs(z) < PALM_HALF_HEIGHT_M))
-        if finger.sum() > cfg.max_collision_points or palm.sum() > cfg.max_collision_points:
+        ok &= (finger.sum(axis=1) <= cfg.max_collision_points) & (palm.sum(axis=1) <= cfg.max_collision_points)
+        if not ok.any():
             continue
-        t = p + R[:, 1] * yc
-        if (_finger_corners(width, d) @ R.T + t)[:, 2].min() < table_z + cfg.table_clearance_m - 1e-6:
+        member = (in_h & in_x & (y >= y_lo[:, None] - 1e-6) & (y <= y_hi[:, None] + 1e-6)
+                  & (np.abs(nloc[..., 0]) < cfg.max_approach_facing))
+        lo_side = member & (y < y_lo[:, None] + cfg.contact_band_m)
+        hi_side = member & (y > y_hi[:, None] - cfg.contact_band_m)
+        idx = np.flatnonzero(ok)
+        q_lo = _band_quality(-nloc[idx, :, 1], lo_side[idx], cfg.unseen_contact_quality)
+        q_hi = _band_quality(nloc[idx, :, 1], hi_side[idx], cfg.unseen_contact_quality)
+        quality = np.minimum(q_lo, q_hi)
+        keep = quality >= cfg.min_quality
+        if not keep.any():
             continue
-        # antipodal quality: contact normals at the two slab ends facing out along -y and +y
-        # contacts are side-facing surface: points whose normal faces the approach (top faces) are not
-        member = (in_height & in_x & (y >= y_lo - 1e-6) & (y <= y_hi + 1e-6)
-                  & (np.abs(nloc[:, 0]) < cfg.max_approach_facing))
-        lo_side = member & (y < y_lo + cfg.contact_band_m)
-        hi_side = member & (y > y_hi - cfg.contact_band_m)
-        # the best-aligned normals of each contact band (edges of the faces at the band are ignored)
-        q_lo = (float(np.clip(np.percentile(-nloc[lo_side, 1], 80), 0, 1)) if lo_side.any()
-                else cfg.unseen_contact_quality)
-        q_hi = (float(np.clip(np.percentile(nloc[hi_side, 1], 80), 0, 1)) if hi_side.any()
-                else cfg.unseen_contact_quality)
-        quality = min(q_lo, q_hi)
-        if quality < cfg.min_quality:
-            return None
-        upright = float(-R[2, 0])   # 1 for straight down
-        score = quality * (0.6 + 0.4 * upright) * (0.7 + 0.3 * min(1.0, d / 0.02))
-        row = np.zeros(GRASP_ARRAY_LEN)
-        row[0], row[1], row[2], row[3] = score, width, 0.02, d
-        row[4:13] = R.reshape(9)
-        row[13:16] = t
-        row[16] = -1
-        return score, row
-    return None
+        idx, quality = idx[keep], quality[keep]
+        upright = -rots[idx, 2, 0]
+        score = quality * (0.6 + 0.4 * upright) * (0.7 + 0.3 * np.minimum(1.0, d[idx] / 0.02))
+        for j in np.argsort(-score):
+            m = idx[j]
+            R = rots[m]
+            t = p + R[:, 1] * yc[m]
+            if (_finger_corners(w[m], d[m]) @ R.T + t)[:, 2].min() < table_z + cfg.table_clearance_m - 1e-6:
+                continue
+            row = np.zeros(GRASP_ARRAY_LEN)
+            row[0], row[1], row[2], row[3] = score[j], w[m], 0.02, d[m]
+            row[4:13] = R.reshape(9)
+            row[13:16] = t
+            row[16] = -1
+            best = (float(score[j]), row)
+            break
+        if best is not None:
+            return best
+    return best
