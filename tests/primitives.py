@@ -40,6 +40,7 @@ def primitive_catalogue(folder: Path) -> Catalogue:
         _object(folder, "rod8", trimesh.creation.cylinder(0.004, 0.10, sections=16), 0.005, "GSS"),
         _object(folder, "marker20", trimesh.creation.cylinder(0.010, 0.12, sections=24), 0.016, "GSS"),
         _object(folder, "bar", trimesh.creation.box([0.12, 0.02, 0.012]), 0.03, "GSS"),
+        _object(folder, "thin_handle", trimesh.creation.box([0.15, 0.012, 0.006]), 0.02, "GSS"),
         _object(folder, "can", trimesh.creation.cylinder(0.034, 0.10, sections=32), 0.35, "GDS"),
         _object(folder, "box", trimesh.creation.box([0.05, 0.09, 0.15]), 0.4, "GDS"),
         _object(folder, "block", trimesh.creation.box([0.05, 0.05, 0.05]), 0.1, "GDS"),
