@@ -7,7 +7,7 @@ from gymnasium.utils.env_checker import check_env
 
 import sbgrasp  # noqa: F401  (registers the environments)
 from sbgrasp.grasp import GraspFormatError
-from tests.primitives import primitive_catalogue
+from sbgrasp.assets.primitives import primitive_catalogue
 
 
 @pytest.fixture(scope="module")

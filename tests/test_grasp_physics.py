@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import sbgrasp  # noqa: F401
-from tests.primitives import primitive_catalogue
+from sbgrasp.assets.primitives import primitive_catalogue
 
 SMALL = [("cube17", 0), ("rod8", 2), ("marker20", 2), ("thin_handle", 0)]
 

@@ -1,5 +1,5 @@
-"""Small primitive objects (box, cylinder, bar...) as a Catalogue, for tests that must not
-depend on the procedurally built library. Built into a folder the caller chooses."""
+"""Primitive test objects (cubes, rods, bars, cans...) as a Catalogue: quick sanity objects for tests
+and benchmarks that must not depend on the procedurally built library. Written into a folder you choose."""
 
 from __future__ import annotations
 
