@@ -25,7 +25,7 @@ def _surface_samples(mesh_path: str, spacing_m: float) -> tuple[np.ndarray, np.n
 
     mesh = trimesh.load(mesh_path, force="mesh", process=False)
     n = int(np.clip(mesh.area / (spacing_m**2), 200, 6000))
-    pts, faces = trimesh.sample.sample_surface_even(mesh, n, seed=0)
+    pts, faces = trimesh.sample.sample_surface(mesh, n, seed=0)
     return np.asarray(pts), np.asarray(mesh.face_normals[faces])
 
 

@@ -54,7 +54,7 @@ class SamplerConfig:
     neighbourhood_m: float = 0.09
     max_collision_points: int = 1
     min_slab_points: int = 4
-    table_clearance_m: float = 0.003
+    table_clearance_m: float = 0.0015
     max_grasps: int = 100
     top_bias: float = 0.3
 

@@ -83,7 +83,7 @@ def viewer_camera_config(cell_config: CellConfig) -> CameraConfig:
     cx, cy, cz = cell_config.workspace_centre_m
     return CameraConfig(
         intrinsics=cell_config.camera.intrinsics.resized(480, 360),
-        position_m=(cx + 0.75, cy + 0.85, cz + 0.75), target_m=(cx - 0.15, cy - 0.05, cz + 0.15),
+        position_m=(cx + 0.42, cy + 0.48, cz + 0.42), target_m=(cx - 0.05, cy - 0.05, cz + 0.06),
         up=(0.0, 0.0, 1.0), noise="none", with_rgb=True, with_segmentation=False,
         renderer=cell_config.camera.renderer,
     )

@@ -62,6 +62,8 @@ class _TrialWorker:
         if recorder is not None:
             trial["video"] = recorder.finish(success=trial["successes"] == trial["attempts"] and trial["attempts"] > 0,
                                              all_removed=trial["objects_removed"] == trial["objects_placed"])
+            trial["video_frames"] = recorder.frames if trial["video"] else 0
+            trial["video_render_s"] = recorder.render_s
         return rows, trial
 
     def close(self):

@@ -127,13 +127,14 @@ def default_objects(protocol: Protocol, catalogue) -> tuple[str, ...]:
 
 
 def trial_list(protocol: Protocol, catalogue, limit: int | None = None) -> list[TrialSpec]:
-    """Every trial of the protocol in a fixed order (sorted object names, then pose index)."""
+    """Every trial of the protocol in a fixed order: for isolated protocols pose 0 of every object
+    (sorted names), then pose 1 of every object, ... so that the first N trials cover N objects."""
     specs: list[TrialSpec] = []
     if protocol.kind == "isolated":
         names = sorted(default_objects(protocol, catalogue))
         i = 0
-        for name in names:
-            for pose in range(protocol.poses_per_object):
+        for pose in range(protocol.poses_per_object):
+            for name in names:
                 specs.append(TrialSpec(i, trial_seed(protocol.seed, i), "isolated", name, pose))
                 i += 1
     else:
@@ -145,9 +146,8 @@ def trial_list(protocol: Protocol, catalogue, limit: int | None = None) -> list[
 
 
 def builtin_protocol_dir() -> Path:
-    from sbgrasp import paths
-
-    return paths.assets_root().parent / "benchmarks" / "protocols"
+    """``benchmarks/protocols`` of the repository sbgrasp is installed from (editable install)."""
+    return Path(__file__).resolve().parents[2] / "benchmarks" / "protocols"
 
 
 def resolve_protocol(kind: str, path: str | Path | None = None) -> Protocol:

@@ -1,0 +1,145 @@
+"""The trial runner: results files, oracle vs antipodal, worker-count invariance, resume, crashes, videos."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sbgrasp.trials.protocol import Protocol, trial_list, trial_seed
+from sbgrasp.trials.results import load_run
+from sbgrasp.trials.runner import RunOptions, run_trials
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _isolated(objects, poses=1, **kw):
+    return Protocol(name="test_isolated", kind="isolated", seed=7, objects=tuple(objects), poses_per_object=poses, **kw)
+
+
+@pytest.fixture(scope="module")
+def gss():
+    from sbgrasp.assets.catalogue import load_catalogue
+
+    cat = load_catalogue()
+    return [i.name for i in cat.select(scale_classes=("GSS",), canonical_only=True)]
+
+
+def test_trial_seeds_depend_on_protocol_seed_and_index_only(gss):
+    from sbgrasp.assets.catalogue import load_catalogue
+
+    p = _isolated(gss[:3], poses=2)
+    a = trial_list(p, load_catalogue())
+    b = trial_list(p.with_overrides(objects=tuple(reversed(gss[:3]))), load_catalogue())
+    assert [s.seed for s in a] == [trial_seed(7, i) for i in range(6)]
+    assert [(s.object_name, s.pose_index) for s in a] == [(s.object_name, s.pose_index) for s in b]
+
+
+def test_results_files_and_summary(tmp_path, gss):
+    out = tmp_path / "run"
+    summary = run_trials(_isolated(gss[:2]), "oracle", RunOptions(out_dir=str(out), progress=False))
+    for f in ("config.json", "attempts.jsonl", "trials.jsonl", "summary.json", "report.md", "report.html"):
+        assert (out / f).is_file(), f
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["env"]["cell"]["physics"]["dt_s"] > 0 and cfg["detector"]["privileged"] is True
+    rows = [json.loads(line) for line in (out / "attempts.jsonl").read_text().splitlines()]
+    assert len(rows) == 2 and {"trial", "seed", "outcome", "success", "grasp", "timings_s"} <= set(rows[0])
+    assert summary["attempts"] == 2 and 0.0 <= summary["sr"] <= 1.0
+    assert len(summary["sr_ci95"]) == 2
+
+
+@pytest.mark.slow
+def test_oracle_beats_antipodal_on_same_seeds(tmp_path, gss):
+    proto = _isolated(gss, poses=1)
+    s_o = run_trials(proto, "oracle", RunOptions(out_dir=str(tmp_path / "o"), progress=False, workers=2))
+    s_a = run_trials(proto, "antipodal", RunOptions(out_dir=str(tmp_path / "a"), progress=False, workers=2))
+    seeds_o = [t["seed"] for t in load_run(tmp_path / "o").trials]
+    seeds_a = [t["seed"] for t in load_run(tmp_path / "a").trials]
+    assert sorted(seeds_o) == sorted(seeds_a)
+    assert s_o["sr"] > s_a["sr"]
+
+
+def _figures(summary):
+    keys = ("attempts", "successes", "sr", "objects_placed", "objects_removed", "scr", "per_outcome", "per_object")
+    return {k: summary.get(k) for k in keys}
+
+
+def test_same_summary_for_one_and_two_workers(tmp_path, gss):
+    proto = Protocol(name="test_clutter", kind="clutter", seed=3, scenes=2, num_objects=(3, 3), max_attempts=3)
+    s1 = run_trials(proto, "oracle", RunOptions(out_dir=str(tmp_path / "w1"), progress=False, workers=1,
+                                                report=False))
+    s2 = run_trials(proto, "oracle", RunOptions(out_dir=str(tmp_path / "w2"), progress=False, workers=2,
+                                                report=False))
+    assert _figures(s1) == _figures(s2)
+    assert s1["objects_placed"] == 6
+
+
+def test_crashing_detector_is_isolated_and_retried(tmp_path, gss):
+    out = tmp_path / "crash"
+    summary = run_trials(_isolated(gss[:3]), "tests.crashing_detectors:SegfaultOnTrialOne",
+                         RunOptions(out_dir=str(out), progress=False, workers=2, report=False))
+    run = load_run(out)
+    by_trial = {t["trial"]: t for t in run.trials}
+    assert by_trial[1]["status"] == "error" and "died" in by_trial[1]["error"] and by_trial[1]["retries"] == 1
+    assert by_trial[0]["status"] == "done" and by_trial[2]["status"] == "done"
+    assert summary["trials_errored"] == 1 and summary["attempts"] == 2
+
+
+def test_raising_detector_recorded_as_error(tmp_path, gss):
+    out = tmp_path / "raise"
+    run_trials(_isolated(gss[:2]), "tests.crashing_detectors:RaiseOnTrialZero",
+               RunOptions(out_dir=str(out), progress=False, workers=1, report=False))
+    t0 = [t for t in load_run(out).trials if t["trial"] == 0][0]
+    assert t0["status"] == "error" and "exploded on purpose" in t0["error"]
+
+
+def test_resume_after_kill_loses_and_duplicates_nothing(tmp_path, gss):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "sbgrasp.cli", "trials", "isolated", "--detector", "tests.crashing_detectors:SlowOracle",
+           "--out", str(out), "--objects", *gss[:4], "--no-report"]
+    env = dict(os.environ, SBGRASP_TEST_DELAY_S="2.0", PYTHONPATH=str(REPO))
+    proto_file = tmp_path / "p.json"
+    proto_file.write_text(json.dumps(_isolated(gss[:4]).to_dict()))
+    cmd += ["--protocol", str(proto_file)]
+    proc = subprocess.Popen(cmd, env=env, cwd=REPO, start_new_session=True)
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        time.sleep(0.5)
+        tr = out / "trials.jsonl"
+        if tr.exists() and len(tr.read_text().splitlines()) >= 1:
+            break
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    before = load_run(out, warn=False)
+    assert 1 <= len(before.trials) < 4
+    done_before = {t["trial"] for t in before.trials}
+    subprocess.run(cmd[:-2] + ["--protocol", str(proto_file), "--resume"], env=dict(env, SBGRASP_TEST_DELAY_S="0"),
+                   cwd=REPO, check=True, timeout=600)
+    after = load_run(out)
+    idx = [t["trial"] for t in after.trials]
+    assert sorted(idx) == [0, 1, 2, 3] and len(idx) == len(set(idx))
+    assert done_before <= set(idx)
+    assert len(after.attempts) == 4
+
+
+def test_video_mp4_decodes(tmp_path, gss):
+    import imageio_ffmpeg
+
+    out = tmp_path / "vid"
+    run_trials(_isolated(gss[:1]), "oracle", RunOptions(out_dir=str(out), progress=False, video="all",
+                                                        report=True))
+    trial = load_run(out).trials[0]
+    path = Path(trial["video"])
+    assert path.is_file() and path.stat().st_size < 2_000_000
+    reader = imageio_ffmpeg.read_frames(str(path))
+    meta = reader.__next__()
+    frames = [np.frombuffer(f, np.uint8) for f in reader]
+    assert meta["size"] == (320, 240)
+    assert len(frames) == trial["video_frames"] >= 10
+    assert all(f.size == 320 * 240 * 3 for f in frames)
+    assert "trial0000.mp4" in (out / "report.md").read_text()
