@@ -1,0 +1,1 @@
+"""Regression benchmarks: suites of quality and speed figures, checked against stored references."""

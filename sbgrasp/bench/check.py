@@ -1,0 +1,174 @@
+"""Regression check: measured figures against a stored reference.
+
+Quality: a drop in SR or SCR fails only when it is statistically significant at the suite's
+sample size (level ``alpha``): isolated SR is paired trial by trial (same seeds) with a
+one-sided exact McNemar test; clutter SR and SCR use a one-sided Fisher exact test on pooled
+attempts / objects. Speed: each probe's time is divided by the reference workload timed in the
+same run; it fails when that ratio exceeds the reference ratio x (1 + speed_tolerance).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from scipy.stats import binomtest
+
+from sbgrasp.trials.stats import two_proportion_test
+
+
+@dataclass
+class Verdict:
+    figure: str
+    reference: float | None
+    measured: float | None
+    difference: float | None
+    p_value: float | None
+    verdict: str          # pass | FAIL | new | missing
+    note: str = ""
+
+
+def mcnemar_one_sided(b: int, c: int) -> float:
+    """P(at least b of the b + c discordant pairs go against the new run | no change)."""
+    n = b + c
+    if n == 0:
+        return 1.0
+    return float(binomtest(b, n, 0.5, alternative="greater").pvalue)
+
+
+def _paired_isolated(ref: dict, new: dict):
+    r = {t["seed"]: t for t in ref.get("per_trial", [])}
+    n = {t["seed"]: t for t in new.get("per_trial", [])}
+    common = sorted(set(r) & set(n))
+    if not common or len(common) < max(len(r), len(n)) // 2:
+        return None
+    b = sum(1 for s in common if r[s]["successes"] > 0 and n[s]["successes"] == 0)
+    c = sum(1 for s in common if r[s]["successes"] == 0 and n[s]["successes"] > 0)
+    return b, c, len(common)
+
+
+def check_quality(ref: dict, new: dict, alpha: float) -> list[Verdict]:
+    out = []
+    for fid, rq in ref.get("quality", {}).items():
+        nq = new.get("quality", {}).get(fid)
+        if nq is None:
+            out.append(Verdict(f"{fid}.sr", rq.get("sr"), None, None, None, "missing", "not measured"))
+            continue
+        # success rate
+        paired = _paired_isolated(rq, nq) if rq.get("kind") == "isolated" else None
+        if paired is not None and all(t["attempts"] <= 1 for t in rq["per_trial"] + nq["per_trial"]):
+            b, c, npairs = paired
+            p = mcnemar_one_sided(b, c)
+            note = f"paired on {npairs} trials: {b} lost, {c} gained (exact McNemar, one-sided)"
+        else:
+            p = two_proportion_test(rq["successes"], rq["attempts"], nq["successes"], nq["attempts"], "less")
+            note = f"{nq['successes']}/{nq['attempts']} vs {rq['successes']}/{rq['attempts']} (Fisher, one-sided)"
+        out.append(_verdict(f"{fid}.sr", rq.get("sr"), nq.get("sr"), p, alpha, note))
+        if rq.get("kind") == "clutter" and rq.get("objects_placed"):
+            p = two_proportion_test(rq["objects_removed"], rq["objects_placed"], nq.get("objects_removed", 0),
+                                    nq.get("objects_placed", 0), "less")
+            note = f"{nq.get('objects_removed')}/{nq.get('objects_placed')} vs {rq['objects_removed']}/{rq['objects_placed']} objects"
+            out.append(_verdict(f"{fid}.scr", rq.get("scr"), nq.get("scr"), p, alpha, note))
+        if nq.get("trials_errored"):
+            out.append(Verdict(f"{fid}.errors", 0, nq["trials_errored"], None, None, "FAIL",
+                               "trials errored (crash or exception)"))
+    for fid in sorted(set(new.get("quality", {})) - set(ref.get("quality", {}))):
+        out.append(Verdict(f"{fid}.sr", None, new["quality"][fid].get("sr"), None, None, "new", "no reference yet"))
+    return out
+
+
+def _verdict(name, ref_v, new_v, p, alpha, note) -> Verdict:
+    if new_v is None or ref_v is None:
+        return Verdict(name, ref_v, new_v, None, None, "FAIL" if new_v is None else "new", note)
+    diff = new_v - ref_v
+    bad = diff < 0 and p < alpha
+    return Verdict(name, ref_v, new_v, diff, p, "FAIL" if bad else "pass", note)
+
+
+def check_speed(ref: dict, new: dict, tolerance: float) -> list[Verdict]:
+    out = []
+    rs, ns = ref.get("speed", {}).get("probes", {}), new.get("speed", {}).get("probes", {})
+    for pid, rp in rs.items():
+        np_ = ns.get(pid)
+        if np_ is None:
+            out.append(Verdict(f"speed.{pid}", rp["ratio"], None, None, None, "missing", "not measured"))
+            continue
+        bound = rp["ratio"] * (1.0 + tolerance)
+        ok = np_["ratio"] <= bound
+        out.append(Verdict(f"speed.{pid}", rp["ratio"], np_["ratio"], np_["ratio"] - rp["ratio"], None,
+                           "pass" if ok else "FAIL",
+                           f"{np_['seconds']:.3f} s; ratio to the reference workload, bound {bound:.3g}"))
+    for pid in sorted(set(ns) - set(rs)):
+        out.append(Verdict(f"speed.{pid}", None, ns[pid]["ratio"], None, None, "new", "no reference yet"))
+    return out
+
+
+def check(figures: dict, reference: dict, alpha: float = 0.05, speed_tolerance: float = 0.5) -> list[Verdict]:
+    return check_quality(reference, figures, alpha) + check_speed(reference, figures, speed_tolerance)
+
+
+def format_table(verdicts: list[Verdict]) -> str:
+    def f(x, pct=False):
+        if x is None:
+            return "-"
+        return f"{x:.1%}" if pct else f"{x:.3g}"
+
+    rows = [("figure", "reference", "measured", "difference", "p", "verdict", "note")]
+    for v in verdicts:
+        pct = v.figure.endswith((".sr", ".scr"))
+        rows.append((v.figure, f(v.reference, pct), f(v.measured, pct), f(v.difference, pct),
+                     "-" if v.p_value is None else f"{v.p_value:.3f}", v.verdict, v.note))
+    widths = [max(len(r[i]) for r in rows) for i in range(6)]
+    lines = []
+    for k, r in enumerate(rows):
+        lines.append("  ".join(c.ljust(w) for c, w in zip(r[:6], widths)) + "  " + r[6])
+        if k == 0:
+            lines.append("  ".join("-" * w for w in widths) + "  " + "-" * 4)
+    return "\n".join(lines)
+
+
+def write_check_report(verdicts: list[Verdict], figures: dict, reference: dict, out_dir: Path) -> Path:
+    """Markdown report with the verdict table and a plot of quality and speed against the reference."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    q = [v for v in verdicts if v.reference is not None and v.measured is not None and not v.figure.startswith("speed.")]
+    s = [v for v in verdicts if v.reference is not None and v.measured is not None and v.figure.startswith("speed.")]
+    fig = Figure(figsize=(10, 4))
+    FigureCanvasAgg(fig)
+    for ax_i, (items, title) in enumerate(((q, "quality (rate)"), (s, "speed (ratio to reference workload)"))):
+        ax = fig.add_subplot(1, 2, ax_i + 1)
+        if items:
+            xs = range(len(items))
+            ax.bar([x - 0.2 for x in xs], [v.reference for v in items], 0.4, label="reference", color="#9aa5b1")
+            ax.bar([x + 0.2 for x in xs], [v.measured for v in items], 0.4, label="measured",
+                   color=["#c0392b" if v.verdict == "FAIL" else "#2e7d32" for v in items])
+            ax.set_xticks(list(xs))
+            ax.set_xticklabels([v.figure for v in items], rotation=30, ha="right", fontsize=7)
+            ax.legend(fontsize=7)
+        ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    png = out_dir / "check.png"
+    fig.savefig(png, dpi=110)
+    md = out_dir / "check.md"
+    fails = sum(v.verdict == "FAIL" for v in verdicts)
+    md.write_text(
+        f"# Benchmark check: suite {figures.get('suite')}\n\n"
+        f"Measured at commit {figures.get('commit')} ({figures.get('created')}); reference from commit "
+        f"{reference.get('commit')} ({reference.get('created')}), recorded because: {reference.get('why', '-')}.\n\n"
+        f"**{'FAILED' if fails else 'passed'}**: {fails} regression(s).\n\n```\n{format_table(verdicts)}\n```\n\n"
+        f"![check](check.png)\n")
+    return md
+
+
+def load_json(path: str | Path) -> dict:
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"not found: {p}")
+    try:
+        return json.loads(p.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{p} is not valid JSON: {exc}") from exc
