@@ -142,7 +142,7 @@ def validate_grasp_array(
             f"(max |R^T R - I| = {ortho_err[i]:.3g}, det = {det[i]:.3g})"
         )
     w = arr[:, WIDTH]
-    bad = (w < 0) | (w > max_width_m + 1e-9)
+    bad = (w < 0) | (w > max_width_m + 1e-6)  # float32 files store 0.10 as 0.1000000015
     if bad.any():
         i = int(np.argmax(bad))
         raise GraspFormatError(f"grasp {i}: width {w[i]:.4f} m is outside [0, {max_width_m}] m")

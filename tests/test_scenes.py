@@ -100,3 +100,21 @@ def test_unknown_object_is_a_clear_error(builder):
 
     with pytest.raises(UnknownObjectError, match="nosuchthing"):
         builder.build_clutter(0, SceneConfig(object_pool=("nosuchthing", "cube17"), num_objects=(1, 1)))
+
+
+def test_body_pose_is_the_mesh_frame_even_with_an_offset_centre_of_mass(tmp_path):
+    """PyBullet reports centre-of-mass poses; World.body_pose must give the URDF link frame back."""
+    from sbgrasp.sim.world import World
+
+    urdf = tmp_path / "offset.urdf"
+    urdf.write_text('<?xml version="1.0"?><robot name="o"><link name="base"><inertial>'
+                    '<origin xyz="0.03 0.01 0" rpy="0 0 0.4"/><mass value="0.2"/>'
+                    '<inertia ixx="1e-4" ixy="0" ixz="0" iyy="1e-4" iyz="0" izz="1e-4"/></inertial>'
+                    '<collision><geometry><box size="0.1 0.04 0.02"/></geometry></collision></link></robot>')
+    with World() as w:
+        q = w.pb.getQuaternionFromEuler([0.1, -0.2, 0.7])
+        body = w.load_urdf(urdf, (0.4, -0.1, 0.3), q)
+        pos, quat = w.body_pose(body)
+        np.testing.assert_allclose(pos, (0.4, -0.1, 0.3), atol=1e-7)
+        assert abs(abs(np.dot(quat, q)) - 1) < 1e-7  # pybullet stores float32-ish quaternions
+        assert np.linalg.norm(w.body_com_position(body) - pos) > 0.02

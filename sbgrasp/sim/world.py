@@ -116,13 +116,27 @@ class World:
         self.pb.removeBody(body_id)
 
     def body_pose(self, body_id: int) -> tuple[np.ndarray, np.ndarray]:
-        """(position [m], quaternion xyzw) of a body's base in the world frame."""
+        """(position [m], quaternion xyzw) of a body's base *link frame* (the URDF / mesh frame) in the world.
+
+        PyBullet reports the base's centre-of-mass frame; this undoes the URDF inertial offset, so the
+        pose can be fed back to ``load_urdf`` and places the mesh where it is.
+        """
         pos, orn = self.pb.getBasePositionAndOrientation(body_id)
-        return np.asarray(pos), np.asarray(orn)
+        info = self.pb.getDynamicsInfo(body_id, -1)
+        local_pos, local_orn = info[3], info[4]
+        if np.allclose(local_pos, 0.0) and np.allclose(local_orn, (0.0, 0.0, 0.0, 1.0)):
+            return np.asarray(pos), np.asarray(orn)
+        inv_pos, inv_orn = self.pb.invertTransform(local_pos, local_orn)
+        p, q = self.pb.multiplyTransforms(pos, orn, inv_pos, inv_orn)
+        return np.asarray(p), np.asarray(q)
+
+    def body_com_position(self, body_id: int) -> np.ndarray:
+        """Centre of mass of a body's base in the world frame (m)."""
+        return np.asarray(self.pb.getBasePositionAndOrientation(body_id)[0])
 
     def body_pose_matrix(self, body_id: int) -> np.ndarray:
-        """4x4 world pose of a body's base frame."""
-        pos, orn = self.pb.getBasePositionAndOrientation(body_id)
+        """4x4 world pose of a body's base link frame (the URDF / mesh frame)."""
+        pos, orn = self.body_pose(body_id)
         return pose_matrix(pos, orn, self.pb)
 
     # ------------------------------------------------------------------ stepping
