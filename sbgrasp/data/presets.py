@@ -1,0 +1,49 @@
+"""Named dataset configurations: ``tiny`` (tests), ``default`` (shipped models), ``paper``.
+
+* ``tiny`` -- 5 seen + 1 similar + 1 novel object (GSS / GDS; the first by name), 24
+  labelled points each, 1 training and 1 test scene per split (up to 5 objects each),
+  2 views per scene, 320x180 frames. Builds in well under a minute on 2 cores.
+* ``default`` -- the whole object library, 256 labelled points per object, 40 training
+  scenes x 8 views and 8 test scenes x 4 views per split (seen / similar / novel),
+  640x360 frames, ``d435`` noise. Budget: under an hour on 2 cores (labels under 30 min).
+* ``paper`` -- GraspNet-1Billion's scale: 100 training scenes and 30 test scenes per
+  split, 256 views each, 512 points per object, 1280x720 frames (days on 2 cores).
+"""
+
+from __future__ import annotations
+
+from sbgrasp.data.annotate import AnnotationConfig
+from sbgrasp.data.generate import DatasetConfig, ViewConfig
+
+PRESETS = ("tiny", "default", "paper")
+
+
+def preset(name: str) -> DatasetConfig:
+    """The named :class:`DatasetConfig`; raises ValueError naming the choices."""
+    if name == "tiny":
+        return DatasetConfig(
+            name="tiny", seed=7,
+            annotation=AnnotationConfig(num_points=24, candidate_points=3000, tolerance=True),
+            objects_per_split={"seen": 5, "similar": 1, "novel": 1},
+            scale_classes=("GSS", "GDS"),
+            scenes={"train": 1, "test_seen": 1, "test_similar": 1, "test_novel": 1},
+            views=(2, 2), objects_per_scene=(5, 5), settle_max_s=1.5,
+            image_scale=0.25, camera=ViewConfig(),
+        )
+    if name == "default":
+        return DatasetConfig(
+            name="default", seed=2022,
+            annotation=AnnotationConfig(num_points=256),
+            objects_per_split={"seen": None, "similar": None, "novel": None},
+            scenes={"train": 40, "test_seen": 8, "test_similar": 8, "test_novel": 8},
+            views=(8, 4), objects_per_scene=(5, 8), image_scale=0.5,
+        )
+    if name == "paper":
+        return DatasetConfig(
+            name="paper", seed=2022,
+            annotation=AnnotationConfig(num_points=512),
+            objects_per_split={"seen": None, "similar": None, "novel": None},
+            scenes={"train": 100, "test_seen": 30, "test_similar": 30, "test_novel": 30},
+            views=(256, 256), objects_per_scene=(8, 10), image_scale=1.0,
+        )
+    raise ValueError(f"unknown dataset preset {name!r}; choose from {list(PRESETS)}")

@@ -1,0 +1,40 @@
+"""``sbgrasp eval-ap``: score GraspNet-format grasp files on a generated dataset's test frames."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval-ap",
+        help="AP of GraspNet-format grasps (graspnetAPI protocol + the AP_S/M/L scale variant)",
+        description=(
+            "Score one N x 17 GraspNet .npy per test frame (camera frame), laid out as "
+            "GRASPS/<scene_id>/<frame:04d>.npy (e.g. GRASPS/test_seen_0003/0001.npy), on the test "
+            "frames of a dataset made by `sbgrasp data generate`. Prints the standard AP / AP_0.8 / "
+            "AP_0.4 (top 50, 10 per object) next to AP_S / AP_M / AP_L (widths < 0.04, 0.04-0.07, "
+            ">= 0.07 m; top 20, 5 per object); the two are never averaged together."),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--grasps", required=True, help="folder of <scene_id>/<frame:04d>.npy grasp files")
+    p.add_argument("--data", required=True, help="dataset folder (sbgrasp data generate --out)")
+    p.add_argument("--split", choices=("seen", "similar", "novel"), default=None,
+                   help="test split to score (default: all three)")
+    p.add_argument("--out", default=None, help="write the full report as JSON here")
+    p.add_argument("--no-scale", action="store_true", help="skip the AP_S/M/L variant")
+    p.add_argument("--strict", action="store_true", help="fail on a missing grasp file (default: score it as empty)")
+    p.add_argument("--json", action="store_true", help="print the JSON report instead of the table")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate, format_report, save_report
+
+    report = evaluate(args.grasps, args.data, split=args.split, config=APConfig(),
+                      scale_config=None if args.no_scale else ScaleAPConfig(), progress=True, strict=args.strict)
+    if args.out:
+        save_report(report, args.out)
+    print(json.dumps(report, indent=1) if args.json else format_report(report))
+    return 0

@@ -1,0 +1,116 @@
+"""Model-free collision detection (CD) post-process, after GraspNet-baseline's ``ModelFreeCollisionDetector``.
+
+The scene cloud is voxelised (voxel mean, 0.01 m by default). For each grasp the scene
+points are moved into the gripper frame ``q = R^T (p - t)`` and counted in four boxes, all
+``height`` thick along z:
+
+- two fingers: ``depth - 0.06 < x < depth``, ``width/2 < |y| < width/2 + 0.01``;
+- the palm: ``depth - 0.07 < x <= depth - 0.06``, ``|y| < width/2 + 0.01``;
+- the approach corridor: ``depth - 0.07 - approach < x <= depth - 0.07``, same y range.
+
+A grasp collides when (points in the boxes) / (box volume / voxel^3) exceeds
+``collision_thresh``; it is empty when the points between the fingers
+(``depth - 0.06 < x < depth``, ``|y| <= width/2``) over that region's voxel volume fall
+below ``empty_thresh``. Defaults follow the paper's code: voxel 0.01, approach 0.05,
+collision threshold 0.01, empty threshold 0.01.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from sbgrasp.grasp import DEPTH, HEIGHT, ROT, TRANS, WIDTH
+
+FINGER_WIDTH_M = 0.01
+FINGER_LENGTH_M = 0.06
+
+
+def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
+    """Mean of the points in each occupied voxel (like Open3D's ``voxel_down_sample``), (n, 3) float64."""
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    p = p[np.isfinite(p).all(axis=1)]
+    if len(p) == 0 or voxel_m <= 0:
+        return p
+    keys = np.floor((p - p.min(axis=0)) / voxel_m).astype(np.int64)
+    dims = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
+    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
+    inv = inv.reshape(-1)
+    out = np.stack([np.bincount(inv, weights=p[:, j], minlength=len(counts)) for j in range(3)], axis=1)
+    return out / counts[:, None]
+
+
+@dataclass
+class CollisionConfig:
+    voxel_m: float = 0.01
+    approach_dist_m: float = 0.05
+    collision_thresh: float = 0.01
+    empty_thresh: float = 0.01
+    finger_width_m: float = FINGER_WIDTH_M
+    finger_length_m: float = FINGER_LENGTH_M
+
+
+class ModelFreeCollisionDetector:
+    """``ModelFreeCollisionDetector(scene_points (N, 3), config).detect(grasps (n, 17))``
+    -> ``(collision (n,), empty (n,))`` bool arrays. Same frame for scene and grasps."""
+
+    def __init__(self, scene_points: np.ndarray, config: CollisionConfig | None = None, chunk_elems: int = 1 << 22):
+        self.config = config or CollisionConfig()
+        self.points = torch.from_numpy(voxel_downsample(scene_points, self.config.voxel_m)).float()
+        self.chunk_elems = int(chunk_elems)
+
+    @torch.no_grad()
+    def detect(self, grasps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        cfg = self.config
+        g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17)
+        n = len(g)
+        collide = np.zeros(n, dtype=bool)
+        empty = np.zeros(n, dtype=bool)
+        P = self.points
+        if n == 0:
+            return collide, empty
+        if len(P) == 0:
+            return collide, np.ones(n, dtype=bool)
+        R = torch.from_numpy(g[:, ROT].reshape(n, 3, 3)).float()
+        T = torch.from_numpy(g[:, TRANS]).float()
+        h = torch.from_numpy(g[:, HEIGHT]).float()[:, None]
+        d = torch.from_numpy(g[:, DEPTH]).float()[:, None]
+        w = torch.from_numpy(g[:, WIDTH]).float()[:, None]
+        fw, fl, ad = cfg.finger_width_m, cfg.finger_length_m, max(cfg.approach_dist_m, cfg.finger_width_m)
+        v3 = cfg.voxel_m ** 3
+        step = max(1, self.chunk_elems // len(P))
+        for s0 in range(0, n, step):
+            sl = slice(s0, s0 + step)
+            q = torch.einsum("nk,gkj->gnj", P, R[sl]) - torch.einsum("gk,gkj->gj", T[sl], R[sl])[:, None]
+            x, y, z = q[..., 0], q[..., 1], q[..., 2]
+            hh, dd, ww = h[sl], d[sl], w[sl]
+            m_h = z.abs() < hh / 2
+            m_len = (x > dd - fl) & (x < dd)
+            ay = y.abs()
+            m_fing = m_h & m_len & (ay > ww / 2) & (ay < ww / 2 + fw)
+            m_span = m_h & (ay < ww / 2 + fw)
+            m_palm = m_span & (x <= dd - fl) & (x > dd - fl - fw)
+            m_corr = m_span & (x <= dd - fl - fw) & (x > dd - fl - fw - ad)
+            hits = (m_fing | m_palm | m_corr).sum(-1).float()
+            hv = hh[:, 0]
+            wv = ww[:, 0]
+            vol = (2 * hv * fl * fw + hv * (wv + 2 * fw) * fw + hv * (wv + 2 * fw) * ad) / v3
+            collide[sl] = (hits / (vol + 1e-6) > cfg.collision_thresh).numpy()
+            inner = (m_h & m_len & (ay <= ww / 2)).sum(-1).float()
+            inner_vol = hv * fl * wv / v3
+            empty[sl] = (inner / (inner_vol + 1e-6) < cfg.empty_thresh).numpy()
+        return collide, empty
+
+
+def filter_collisions(grasps: np.ndarray, scene_points: np.ndarray, config: CollisionConfig | None = None,
+                      drop_empty: bool = True) -> np.ndarray:
+    """The grasps (n, 17) that neither collide nor (with ``drop_empty``) close on nothing."""
+    g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17)
+    if len(g) == 0:
+        return g
+    collide, empty = ModelFreeCollisionDetector(scene_points, config).detect(g)
+    keep = ~collide & (~empty if drop_empty else True)
+    return g[keep]

@@ -1,0 +1,150 @@
+"""Point encoder: set abstraction (PointNet++) + Point Transformer blocks.
+
+Paper preset (method.md): SA1 (2048 centres, r 0.04, 64 samples, MLP 3-64-64-128)
+-> Point Transformer (d 128, k 16) -> SA2 (1024 centres, r 0.10, 32 samples, MLP
+128-128-128-256) -> Point Transformer (d 256, k 16). The SA2 centres are the M seeds.
+No feature propagation (the segmentation net adds it, see ``segnet``).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from sbgrasp.nn.pointops import ball_query, furthest_point_sample, gather_features, gather_points, knn
+
+
+def max_last(x: torch.Tensor) -> torch.Tensor:
+    """Max over the last axis; ``amax`` when no gradient is needed (faster forward), else
+    ``max`` (whose index-based backward is several times faster than ``amax``'s on CPU)."""
+    if torch.is_grad_enabled() and x.requires_grad:
+        return x.max(dim=-1)[0]
+    return x.amax(dim=-1)
+
+
+def shared_mlp2d(channels: Sequence[int], last_act: bool = True) -> nn.Sequential:
+    """Conv2d(1x1) + BN + ReLU stack over ``channels`` (ReLU/BN on every layer unless ``last_act`` is False)."""
+    layers: list[nn.Module] = []
+    for i in range(len(channels) - 1):
+        layers.append(nn.Conv2d(channels[i], channels[i + 1], 1, bias=False))
+        if i < len(channels) - 2 or last_act:
+            layers += [nn.BatchNorm2d(channels[i + 1]), nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
+
+
+def shared_mlp1d(channels: Sequence[int], last_act: bool = True) -> nn.Sequential:
+    """Conv1d(1) + BN + ReLU stack; the last layer is plain linear (with bias) if ``last_act`` is False."""
+    layers: list[nn.Module] = []
+    for i in range(len(channels) - 1):
+        act = i < len(channels) - 2 or last_act
+        layers.append(nn.Conv1d(channels[i], channels[i + 1], 1, bias=not act))
+        if act:
+            layers += [nn.BatchNorm1d(channels[i + 1]), nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers)
+
+
+class SetAbstraction(nn.Module):
+    """PointNet++ set abstraction: FPS centres, ball query, shared MLP on [xyz/r, features], max-pool.
+
+    forward(xyz (B, N, 3), features (B, C, N) or None) ->
+        new_xyz (B, npoint, 3), new_features (B, mlp[-1], npoint), inds (B, npoint) into N.
+    Grouped xyz are centred and divided by the radius (GraspNet's ``normalize_xyz``).
+    """
+
+    def __init__(self, npoint: int, radius: float, nsample: int, in_channels: int, mlp: Sequence[int]):
+        super().__init__()
+        self.npoint, self.radius, self.nsample = int(npoint), float(radius), int(nsample)
+        self.mlp = shared_mlp2d([in_channels + 3, *mlp])
+        self.out_channels = int(mlp[-1])
+
+    def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None):
+        inds = furthest_point_sample(xyz, self.npoint)
+        new_xyz = gather_points(xyz, inds)
+        idx = ball_query(xyz, new_xyz, self.radius, self.nsample)  # (B, S, ns)
+        grouped = (gather_points(xyz, idx) - new_xyz.unsqueeze(2)) / self.radius  # (B, S, ns, 3)
+        grouped = grouped.permute(0, 3, 1, 2)  # (B, 3, S, ns)
+        if features is not None:
+            grouped = torch.cat([grouped, gather_features(features, idx)], dim=1)
+        out = max_last(self.mlp(grouped))  # (B, C', S)
+        return new_xyz, out, inds
+
+
+class PointTransformerLayer(nn.Module):
+    """Vector self-attention over the k nearest neighbours (Zhao et al. 2021).
+
+    y_i = sum_j softmax_j(gamma(q_i - k_j + delta_ij)) * (v_j + delta_ij),
+    delta_ij = theta(p_i - p_j) with theta an MLP 3-d-d and gamma an MLP d-d-d;
+    the softmax runs over the neighbours, per channel.
+    """
+
+    def __init__(self, dim: int, k: int = 16):
+        super().__init__()
+        self.k = int(k)
+        self.to_qkv = nn.Conv1d(dim, 3 * dim, 1, bias=False)
+        self.pos_mlp = nn.Sequential(nn.Conv2d(3, dim, 1, bias=False), nn.BatchNorm2d(dim), nn.ReLU(inplace=True),
+                                     nn.Conv2d(dim, dim, 1))
+        self.attn_mlp = nn.Sequential(nn.Conv2d(dim, dim, 1, bias=False), nn.BatchNorm2d(dim), nn.ReLU(inplace=True),
+                                      nn.Conv2d(dim, dim, 1))
+
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor, nn_idx: torch.Tensor | None = None) -> torch.Tensor:
+        if nn_idx is None:
+            nn_idx = knn(xyz, xyz, self.k)[1]  # (B, n, k)
+        q, k, v = self.to_qkv(feats).chunk(3, dim=1)  # (B, d, n)
+        rel = (xyz.unsqueeze(2) - gather_points(xyz, nn_idx)).permute(0, 3, 1, 2)  # (B, 3, n, k)
+        delta = self.pos_mlp(rel)  # (B, d, n, k)
+        kj = gather_features(k, nn_idx)  # (B, d, n, k)
+        vj = gather_features(v, nn_idx)
+        w = self.attn_mlp(q.unsqueeze(-1) - kj + delta)
+        w = torch.softmax(w, dim=-1)
+        return (w * (vj + delta)).sum(-1)  # (B, d, n)
+
+
+class PointTransformerBlock(nn.Module):
+    """Residual block: Linear-BN-ReLU -> PointTransformerLayer -> BN-ReLU -> Linear-BN, + input, ReLU."""
+
+    def __init__(self, dim: int, k: int = 16):
+        super().__init__()
+        self.k = int(k)
+        self.lin_in = nn.Sequential(nn.Conv1d(dim, dim, 1, bias=False), nn.BatchNorm1d(dim), nn.ReLU(inplace=True))
+        self.attn = PointTransformerLayer(dim, k)
+        self.post = nn.Sequential(nn.BatchNorm1d(dim), nn.ReLU(inplace=True), nn.Conv1d(dim, dim, 1, bias=False),
+                                  nn.BatchNorm1d(dim))
+        self.act = nn.ReLU(inplace=True)
+
+    def forward(self, xyz: torch.Tensor, feats: torch.Tensor) -> torch.Tensor:
+        y = self.attn(xyz, self.lin_in(feats))
+        return self.act(feats + self.post(y))
+
+
+class PointEncoder(nn.Module):
+    """SA1 -> PT -> SA2 -> PT. ``forward(points (B, N, 3))`` returns a dict:
+
+    - ``sa1_xyz (B, S1, 3)``, ``sa1_features (B, C1, S1)``, ``sa1_inds (B, S1)`` (into N)
+    - ``seed_xyz (B, M, 3)``, ``seed_features (B, C, M)``, ``seed_inds (B, M)`` (into N)
+    """
+
+    def __init__(self, sa1_npoint: int, sa1_radius: float, sa1_nsample: int, sa1_mlp: Sequence[int],
+                 sa2_npoint: int, sa2_radius: float, sa2_nsample: int, sa2_mlp: Sequence[int],
+                 transformer_k: int = 16, use_transformer: bool = True):
+        super().__init__()
+        self.sa1 = SetAbstraction(sa1_npoint, sa1_radius, sa1_nsample, 0, sa1_mlp)
+        self.pt1 = PointTransformerBlock(self.sa1.out_channels, transformer_k) if use_transformer else None
+        self.sa2 = SetAbstraction(sa2_npoint, sa2_radius, sa2_nsample, self.sa1.out_channels, sa2_mlp)
+        self.pt2 = PointTransformerBlock(self.sa2.out_channels, transformer_k) if use_transformer else None
+        self.out_channels = self.sa2.out_channels
+
+    def forward(self, points: torch.Tensor) -> dict[str, torch.Tensor]:
+        if points.dim() != 3 or points.shape[-1] != 3:
+            raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
+        xyz1, f1, i1 = self.sa1(points, None)
+        if self.pt1 is not None:
+            f1 = self.pt1(xyz1, f1)
+        xyz2, f2, i2 = self.sa2(xyz1, f1)
+        if self.pt2 is not None:
+            f2 = self.pt2(xyz2, f2)
+        return {
+            "sa1_xyz": xyz1, "sa1_features": f1, "sa1_inds": i1,
+            "seed_xyz": xyz2, "seed_features": f2, "seed_inds": torch.gather(i1, 1, i2),
+        }
