@@ -27,7 +27,7 @@ from sbgrasp.sim.world import PhysicsConfig  # noqa: E402
 from tests.test_grasp_physics import known_good_action  # noqa: E402
 
 OBJECTS = [("cube17", 0), ("rod8", 2), ("marker20", 2), ("thin_handle", 0), ("can", 0)]
-SETTINGS = [(1 / 240, 100, 40.0), (1 / 240, 100, 20.0), (1 / 240, 50, 10.0), (1 / 480, 50, 40.0), (1 / 1000, 50, 40.0)]
+SETTINGS = [(1 / 240, 100, 40.0), (1 / 240, 50, 40.0), (1 / 240, 30, 40.0), (1 / 240, 50, 20.0), (1 / 240, 50, 10.0), (1 / 480, 50, 40.0), (1 / 1000, 50, 40.0)]
 
 
 def main() -> None:
