@@ -186,8 +186,9 @@ class SceneBuilder:
         self.current = None
 
     def _load(self, info: ObjectInfo, position, quat) -> int:
-        body = self.cell.world.load_urdf(info.urdf_path, position, quat)
-        return body
+        # the URDF's inertia tensor (computed from the mesh) rather than PyBullet's box estimate
+        return self.cell.world.load_urdf(info.urdf_path, position, quat,
+                                         flags=self.cell.world.pb.URDF_USE_INERTIA_FROM_FILE)
 
     def _settle_and_prune(self, objects: list[SceneObject], max_s: float) -> tuple[list[SceneObject], list[dict], float]:
         world = self.cell.world

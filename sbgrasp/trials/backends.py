@@ -163,7 +163,7 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
                     if spec is not None:
                         fail(spec, f"worker process died (exit code {code}) during trial {spec.index}")
                     if pending:
-                        feed(spawn())
+                        spawn()  # the replacement asks for work when it is ready
                     continue
                 if kind == "fatal":
                     raise WorkerCrash(f"a worker could not start:\n{payload}")
