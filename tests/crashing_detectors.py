@@ -43,3 +43,17 @@ class SlowOracle(OracleDetector):
 def empty_detector(inp):
     """A plain function detector that never finds a grasp."""
     return np.zeros((0, 17))
+
+
+class ShiftedOracle(OracleDetector):
+    """A deliberately degraded detector: the oracle's grasps pulled back 2 cm along the approach, so
+    the fingertips stop 2 cm short (above a small part instead of around it)."""
+
+    name = "shifted_oracle"
+
+    def detect(self, inp):
+        g = super().detect(inp).copy()
+        if len(g):
+            approach = g[:, 4:13].reshape(-1, 3, 3)[:, :, 0]
+            g[:, 13:16] -= 0.02 * approach
+        return g
