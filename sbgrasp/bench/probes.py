@@ -22,16 +22,17 @@ def _best_of(fn: Callable[[], None], repeats: int = 3) -> float:
 
 
 def reference_workload() -> float:
-    """A fixed mix of numpy linear algebra and plain Python, independent of sbgrasp's code."""
+    """A fixed single-threaded workload independent of sbgrasp's code (like the probes, which are
+    single-threaded C++ physics and Python): numpy sorting and a plain Python loop. No BLAS, whose
+    thread pool would react to machine load differently from the probes."""
     rng = np.random.default_rng(0)
-    a = rng.normal(size=(160, 160))
+    a = rng.normal(size=400_000)
 
     def work():
-        m = a
-        for _ in range(20):
-            m = np.tanh(m @ a) + 0.01
+        for _ in range(3):
+            np.sort(a)
         s = 0.0
-        for i in range(200_000):
+        for i in range(300_000):
             s += (i % 7) * 0.5
         return s
 
