@@ -1,0 +1,154 @@
+"""Learned detectors: the trained ``baseline`` and ``full`` (scale balanced) models, as trial-runner detectors.
+
+Registered names (``sbgrasp.detectors.registry``):
+
+- ``baseline``  the enhanced GraspNet-baseline (single-radius crop, plain loss, noisy data);
+- ``full``      MsCG + SBL + NcM, plain seeds;
+- ``full+fs``   the full model with Foreground Sampling (needs the seg net);
+- ``full+obs``  the full model with Object Balanced Sampling (needs the seg net).
+
+Keyword arguments (``load_detector(name, **kw)``): ``collision_detection=True`` (the
+model-free CD post-process; False switches it off), ``weights`` / ``seg_weights`` (paths;
+default the shipped ``sbgrasp/weights/{variant}_cpu.pt`` and ``seg_cpu.pt``),
+``threads`` (torch threads; default: leave torch's setting), ``seed`` (point sampling).
+
+Preprocessing (matches the training samples of :class:`sbgrasp.data.GraspDataset`): the
+depth cloud in the camera frame; the points inside the workspace box that lie more than
+``fg_height_m`` above the table (``workspace_min_m[2]``) are the foreground; the cloud is cut
+to the foreground's world-frame box +- 0.02 m (table points inside it included) and sampled
+to the preset's N points (with replacement if fewer). Inference uses
+``fuse_for_inference`` (grasp and seg nets) and runs the operation heads only on graspable
+seeds. CD runs on the full cut cloud. ``last_timing`` holds the seconds of the last call split into
+``preprocess`` / ``network`` / ``decode`` / ``cd``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sbgrasp.detectors.base import DetectorInput
+from sbgrasp.detectors.registry import register_detector
+
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+MARGIN_M = 0.02
+
+_MODEL_CACHE: dict = {}
+
+
+def weights_path(variant: str, preset: str = "cpu") -> Path:
+    return WEIGHTS_DIR / f"{variant}_{preset}.pt"
+
+
+def _load(path, variant: str):
+    from sbgrasp.nn.checkpoint import load_checkpoint
+    from sbgrasp.nn.models import fuse_for_inference
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no {variant!r} weights at {path}; rebuild them with scripts/train_shipped.sh "
+                                "or pass weights=PATH")
+    key = (str(path.resolve()), path.stat().st_mtime_ns, variant)
+    if key not in _MODEL_CACHE:
+        model, meta = load_checkpoint(path, variant=variant)
+        _MODEL_CACHE[key] = (fuse_for_inference(model), meta)
+    return _MODEL_CACHE[key]
+
+
+def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg_height_m: float = 0.01,
+               margin_m: float = MARGIN_M) -> tuple[np.ndarray, np.ndarray]:
+    """``(sampled (num_points, 3), scene (n, 3))`` camera-frame clouds of an observation (see module doc)."""
+    cam = inp.point_cloud("camera")
+    if len(cam) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    T = np.asarray(inp.T_world_cam, dtype=np.float64)
+    world = cam @ T[:3, :3].T + T[:3, 3]
+    lo = np.asarray(inp.workspace_min_m, dtype=np.float64)
+    hi = np.asarray(inp.workspace_max_m, dtype=np.float64)
+    in_ws = np.all((world[:, :2] >= lo[:2]) & (world[:, :2] <= hi[:2]), axis=1) & (world[:, 2] <= hi[2])
+    fg = in_ws & (world[:, 2] > lo[2] + fg_height_m)
+    if fg.any():
+        blo = world[fg].min(axis=0) - margin_m
+        bhi = world[fg].max(axis=0) + margin_m
+        blo[2] = min(blo[2], lo[2] - margin_m)
+        keep = np.all((world >= blo) & (world <= bhi), axis=1)
+    else:
+        keep = in_ws & (world[:, 2] >= lo[2] - margin_m)
+    scene = cam[keep]
+    if len(scene) == 0:
+        return scene, scene
+    idx = rng.choice(len(scene), num_points, replace=len(scene) < num_points)
+    return scene[idx], scene
+
+
+class LearnedDetector:
+    """A trained grasp model behind the detector protocol (see the module docstring)."""
+
+    privileged = False
+
+    def __init__(self, variant: str = "full", strategy: str = "plain", collision_detection: bool = True,
+                 weights=None, seg_weights=None, threads: int | None = None, seed: int = 0, name: str | None = None,
+                 collision_config=None):
+        import torch
+
+        if strategy not in ("plain", "fs", "obs"):
+            raise ValueError(f"unknown sampling strategy {strategy!r}")
+        if threads:
+            torch.set_num_threads(int(threads))
+        self.variant = variant
+        self.strategy = strategy
+        self.collision_detection = bool(collision_detection)
+        self.collision_config = collision_config
+        self.model, self.meta = _load(weights or weights_path(variant), variant)
+        self.config = self.model.config
+        self.seg_model = None
+        if strategy != "plain":
+            self.seg_model, self.seg_meta = _load(seg_weights or weights_path("seg", self.config.preset), "seg")
+        self.seed = int(seed)
+        self.name = name or (variant if strategy == "plain" else f"{variant}+{strategy}")
+        self.last_timing: dict[str, float] = {}
+
+    def detect(self, inp: DetectorInput) -> np.ndarray:
+        import torch
+
+        from sbgrasp.grasp import sort_by_score
+        from sbgrasp.nn.decode import decode_predictions
+        from sbgrasp.nn.sampling import predict_with_sampling
+
+        t0 = time.perf_counter()
+        rng = np.random.default_rng([self.seed, max(0, int(inp.trial)), max(0, int(inp.attempt))])
+        pts, scene = preprocess(inp, self.config.num_points, rng)
+        t1 = time.perf_counter()
+        if len(pts) == 0:
+            self.last_timing = {"preprocess": t1 - t0, "network": 0.0, "decode": 0.0, "cd": 0.0}
+            return np.zeros((0, 17))
+        x = torch.from_numpy(pts.astype(np.float32)).unsqueeze(0)
+        with torch.no_grad():
+            pred = predict_with_sampling(self.model, x, self.strategy, seg_model=self.seg_model, graspable_only=True)
+        t2 = time.perf_counter()
+        grasps = decode_predictions(pred, graspable_only=True)[0]
+        grasps[:, 1] = np.clip(grasps[:, 1], 0.0, 0.1)  # the float32 clamp can read 0.1000000015
+        self.last_strategy_used = int(pred["strategy_used"][0])
+        t3 = time.perf_counter()
+        if self.collision_detection and len(grasps):
+            from sbgrasp.nn.collision import filter_collisions
+
+            grasps = filter_collisions(grasps, scene, self.collision_config)
+        t4 = time.perf_counter()
+        self.last_timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2, "cd": t4 - t3}
+        return sort_by_score(np.asarray(grasps, dtype=np.float64).reshape(-1, 17))
+
+
+def _factory(variant: str, strategy: str):
+    def make(**kw):
+        return LearnedDetector(variant=variant, strategy=strategy, **kw)
+
+    return make
+
+
+register_detector("baseline", _factory("baseline", "plain"))
+register_detector("full", _factory("full", "plain"))
+register_detector("full+fs", _factory("full", "fs"))
+register_detector("full+obs", _factory("full", "obs"))

@@ -1,0 +1,49 @@
+"""The reduced dataset the shipped ``cpu`` weights are trained on (``scripts/train_shipped.sh``).
+
+``default`` (whole library, 256 labelled points per object, 40 x 8 training frames) takes
+about an hour on 2 cores; the shipped weights were trained under a short time budget on
+one core, so they use this smaller configuration (recorded in the dataset manifest, whose
+hash goes into every checkpoint):
+
+* 24 seen + 4 similar + 4 novel objects (the first by name), 128 labelled points each;
+* 40 training scenes x 4 views, 4 test scenes x 2 views per split, 4-6 objects per scene;
+* 640 x 360 frames (image scale 0.5), ``d435`` noise, settle time 1.5 s.
+
+Run: ``python -m sbgrasp.training.shipped_data OUT [--workers 1]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from sbgrasp.data.annotate import AnnotationConfig
+from sbgrasp.data.generate import DatasetConfig
+
+
+def shipped_config() -> DatasetConfig:
+    return DatasetConfig(
+        name="shipped-cpu", seed=2022,
+        annotation=AnnotationConfig(num_points=128, candidate_points=4000),
+        objects_per_split={"seen": 24, "similar": 4, "novel": 4},
+        scenes={"train": 40, "test_seen": 4, "test_similar": 4, "test_novel": 4},
+        views=(4, 2), objects_per_scene=(4, 6), settle_max_s=1.5, image_scale=0.5,
+    )
+
+
+def main(argv=None) -> int:
+    from sbgrasp.data.generate import generate_dataset
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out")
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    m = generate_dataset(shipped_config(), a.out, workers=a.workers, progress=not a.no_progress)
+    run = m["timing_s"]["last_run"]
+    print(f"dataset {a.out}: {m['status']}; {m['scenes_done']} scenes; labels {run['labels']:.1f} s, "
+          f"scenes {run['scenes']:.1f} s, total {run['total']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,350 @@
+"""Training loop for ``baseline`` / ``full`` grasp models and the ``seg`` net (``sbgrasp train``).
+
+- Adam (lr 1e-3), OneCycle schedule stepped per iteration, BatchNorm momentum
+  ``max(0.5 * 0.5 ** (epoch // 2), 0.001)`` set at the start of every epoch (method.md).
+- Data: :class:`sbgrasp.data.GraspDataset` on the training split with the model's
+  ``num_points`` and its ``ncm`` switch (Noisy-clean Mix for ``full``); the SBL weights come
+  from the dataset's ``sbl_histogram.json`` (counted on first use if missing).
+- Every epoch writes ``OUT/last.pt`` atomically (model + optimizer + scheduler + epoch), so
+  ``--resume`` continues after the last finished epoch; the final model (no optimizer) goes
+  to ``OUT/final.pt`` with ``OUT/final.json`` (training config, preset, dataset manifest
+  hash, epochs, final losses, wall time).
+- ``OUT/losses.jsonl``: one JSON line per iteration (``"kind": "iter"``) and per epoch
+  (``"kind": "epoch"``: mean losses, epoch wall time, total wall time).
+- Seeds: ``torch.manual_seed(seed * 1000 + epoch)`` at every epoch and the dataset's
+  ``(seed, epoch, index)`` draws, so a resumed run sees the same data as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import random
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sbgrasp.nn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from sbgrasp.nn.models import build_model, make_config, set_bn_momentum
+
+LAST = "last.pt"
+
+
+def _guard_empty_best_widths() -> None:
+    """``sbgrasp.data.histogram.best_widths`` fails on an object with no visible labelled point
+    (``reshape(0, -1)`` of an empty array); until the data module handles it, the dataset
+    uses this guarded version (same result otherwise)."""
+    import sbgrasp.data.dataset as dsmod
+    import sbgrasp.data.histogram as histmod
+
+    orig = dsmod.best_widths
+    if getattr(orig, "_sbgrasp_guarded", False):
+        return
+    try:
+        orig(np.zeros((0, 2, 2, 2), np.float32), np.zeros((0, 2, 2, 2), np.float32))
+        return  # fixed upstream
+    except ValueError:
+        pass
+
+    def guarded(mu, width):
+        if np.asarray(mu).shape[0] == 0:
+            return np.zeros(0, dtype=np.float32)
+        return orig(mu, width)
+
+    guarded._sbgrasp_guarded = True
+    dsmod.best_widths = guarded
+    histmod.best_widths = guarded
+FINAL = "final.pt"
+LOG = "losses.jsonl"
+
+
+@dataclass
+class TrainConfig:
+    """Everything of a training run besides the model config (saved in every checkpoint)."""
+
+    model: str = "full"           # baseline | full | seg
+    preset: str = "cpu"           # cpu | paper | tiny
+    data: str = ""
+    out: str = ""
+    epochs: int = 18
+    batch_size: int = 2
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    seed: int = 0
+    mscg: bool = True             # full only: False = single-radius crop, no gate
+    sbl: bool = True              # full only
+    ncm: bool = True              # full only
+    grasp_points_per_object: int = 64
+    augment: bool = True          # flip / rotation augmentation of the samples
+    max_frames: int | None = None  # use only the first frames of the split (quick runs)
+    threads: int = 1
+    progress: bool = True
+    stop_after: int | None = None  # stop this invocation after that many epochs (tests: a simulated interruption)
+    overrides: dict = field(default_factory=dict)  # extra ModelConfig overrides
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def bn_momentum(epoch: int, init: float = 0.5, decay: float = 0.5, step: int = 2, floor: float = 0.001) -> float:
+    """BatchNorm momentum of ``epoch`` (0-based): ``max(init * decay ** (epoch // step), floor)``."""
+    return max(init * decay ** (epoch // step), floor)
+
+
+def model_config_for(tc: TrainConfig):
+    """The ``ModelConfig`` of a training run (variant, preset, ablation switches)."""
+    ov = dict(tc.overrides)
+    if tc.model == "full":
+        if not tc.mscg:
+            ov.update(crop_radii_m=(0.05,), seed_gate=False)
+        if not tc.sbl:
+            ov["sbl"] = False
+        if not tc.ncm:
+            ov["ncm"] = False
+    return make_config(tc.model, tc.preset, **ov)
+
+
+def manifest_hash(data_dir) -> str:
+    """The dataset's config hash from its ``manifest.json`` ("" if it has none)."""
+    p = Path(data_dir) / "manifest.json"
+    if not p.is_file():
+        return ""
+    try:
+        return str(json.loads(p.read_text()).get("config_hash", ""))
+    except (OSError, ValueError):
+        return ""
+
+
+def _sbl_weights(data_dir) -> torch.Tensor:
+    from sbgrasp.data.histogram import HISTOGRAM_FILE, compute_histogram, load_histogram, save_histogram
+
+    _guard_empty_best_widths()
+    p = Path(data_dir) / HISTOGRAM_FILE
+    if p.is_file():
+        hist = load_histogram(p)
+    else:
+        hist = compute_histogram(data_dir, split="train", progress=False)
+        save_histogram(hist, p)
+    return torch.tensor(hist["weights"], dtype=torch.float32)
+
+
+def batch_to_labels(batch: dict) -> tuple[torch.Tensor, dict]:
+    """A ``collate_fn`` batch -> ``(points (B, N, 3), labels)`` in the ``sbgrasp.nn.losses`` interface.
+
+    Per frame, the grasp points of all objects are concatenated and padded to the batch's
+    largest count (``grasp_points_valid`` False on padding); score labels are
+    ``ln(u_max / mu)`` with ``u_max`` the largest mu of the batch.
+    """
+    from sbgrasp.data.dataset import mu_to_score
+
+    pts = batch["point_clouds"].float()
+    B = pts.shape[0]
+    per = []
+    for b in range(B):
+        gp = batch["grasp_points"][b]
+        if len(gp):
+            per.append(tuple(torch.cat(batch[k][b]) for k in ("grasp_points", "grasp_mu", "grasp_widths",
+                                                                 "grasp_tolerance")))
+        else:
+            per.append(None)
+    shape = next((p[1].shape[1:] for p in per if p is not None), (300, 12, 4))
+    P = max(1, max((len(p[0]) for p in per if p is not None), default=1))
+    gpts = torch.zeros(B, P, 3)
+    mu = torch.zeros(B, P, *shape)
+    wid = torch.zeros(B, P, *shape)
+    tol = torch.zeros(B, P, *shape)
+    valid = torch.zeros(B, P, dtype=torch.bool)
+    for b, p in enumerate(per):
+        if p is None or len(p[0]) == 0:
+            continue
+        n = len(p[0])
+        gpts[b, :n], mu[b, :n], wid[b, :n], tol[b, :n] = p
+        valid[b, :n] = True
+    umax = mu.max() if bool((mu > 0).any()) else torch.tensor(1.0)
+    scores = mu_to_score(mu, umax)
+    labels = {
+        "objectness": batch["objectness_label"].long(),
+        "instance": batch["cloud_labels"].long(),
+        "grasp_points": gpts, "grasp_points_valid": valid,
+        "grasp_scores": scores, "grasp_widths": wid, "grasp_tolerance": tol,
+    }
+    return pts, labels
+
+
+class Trainer:
+    """One training run; ``run()`` trains (resuming when asked) and returns the final summary."""
+
+    def __init__(self, tc: TrainConfig, resume: bool = False):
+        self.tc = tc
+        self.resume = resume
+        self.out = Path(tc.out)
+        if tc.model not in ("baseline", "full", "seg"):
+            raise ValueError(f"unknown model {tc.model!r}; expected baseline, full or seg")
+
+    # ------------------------------------------------------------------ data
+    def _dataset(self, mcfg):
+        from sbgrasp.data.dataset import GraspDataset, SampleConfig
+
+        _guard_empty_best_widths()
+        sc = SampleConfig(num_points=mcfg.num_points, ncm=bool(mcfg.ncm and mcfg.variant == "full"),
+                          grasp_points_per_object=self.tc.grasp_points_per_object, seed=self.tc.seed,
+                          augment=self.tc.augment)
+        ds = GraspDataset(self.tc.data, "train", sc)
+        if len(ds) == 0:
+            raise ValueError(f"dataset {self.tc.data} has no training frames")
+        if self.tc.max_frames:
+            ds.items = ds.items[: int(self.tc.max_frames)]
+        return ds, sc
+
+    def _order(self, n: int, epoch: int) -> list[int]:
+        rng = np.random.default_rng([int(self.tc.seed), int(epoch), 12345])
+        return rng.permutation(n).tolist()
+
+    # ------------------------------------------------------------------ loop
+    def run(self) -> dict:
+        from sbgrasp.data.dataset import collate_fn
+        from sbgrasp.nn.losses import grasp_loss, seg_loss
+
+        tc = self.tc
+        torch.set_num_threads(max(1, int(tc.threads)))
+        self.out.mkdir(parents=True, exist_ok=True)
+        mcfg = model_config_for(tc)
+        torch.manual_seed(tc.seed)
+        random.seed(tc.seed)
+        np.random.seed(tc.seed)
+        ds, sc = self._dataset(mcfg)
+        steps = math.ceil(len(ds) / tc.batch_size)
+        mhash = manifest_hash(tc.data)
+
+        start_epoch = 0
+        wall_before = 0.0
+        history: list[dict] = []
+        if self.resume and (self.out / LAST).is_file():
+            model, meta = load_checkpoint(self.out / LAST, variant=mcfg.variant, preset=mcfg.preset, eval_mode=False)
+            if model.config != mcfg:
+                raise CheckpointError(f"{self.out / LAST} was trained with another model config; "
+                                      "use a fresh --out or the same switches")
+            ex = meta.get("extra", {})
+            if ex.get("steps_per_epoch") != steps or ex.get("train", {}).get("epochs") != tc.epochs:
+                raise CheckpointError(f"{self.out / LAST}: saved run has {ex.get('train', {}).get('epochs')} epochs x "
+                                      f"{ex.get('steps_per_epoch')} steps, asked for {tc.epochs} x {steps}; "
+                                      "resume with the same --epochs and data")
+            if meta.get("dataset_manifest_hash", "") != mhash:
+                raise CheckpointError(f"{self.out / LAST} was trained on dataset {meta.get('dataset_manifest_hash')!r}, "
+                                      f"not {mhash!r}")
+            start_epoch = int(ex["epoch"]) + 1
+            wall_before = float(ex.get("wall_time_s", 0.0))
+            history = list(ex.get("history", []))
+        else:
+            model = build_model(mcfg)
+            meta = {}
+        opt = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=tc.lr, total_steps=max(1, tc.epochs * steps))
+        if meta.get("optimizer"):
+            opt.load_state_dict(meta["optimizer"])
+        if meta.get("scheduler"):
+            sched.load_state_dict(meta["scheduler"])
+
+        sbl_w = _sbl_weights(tc.data) if (mcfg.variant == "full" and mcfg.sbl) else None
+        log_f = open(self.out / LOG, "a", buffering=1)  # line-buffered: the log can be followed live
+        if start_epoch >= tc.epochs:
+            log_f.close()
+            return self._finish(model, mhash, history, wall_before, sc, steps)
+        try:
+            from tqdm import tqdm
+        except ImportError:  # pragma: no cover
+            tqdm = None
+        for epoch in range(start_epoch, tc.epochs):
+            if tc.stop_after is not None and epoch - start_epoch >= tc.stop_after:
+                log_f.close()
+                return {"interrupted": True, "epoch": epoch - 1}
+            t0 = time.time()
+            torch.manual_seed(tc.seed * 1000 + epoch)
+            ds.set_epoch(epoch)
+            set_bn_momentum(model, bn_momentum(epoch))
+            model.train()
+            order = self._order(len(ds), epoch)
+            batches = [order[i:i + tc.batch_size] for i in range(0, len(order), tc.batch_size)]
+            it = batches
+            bar = None
+            if tc.progress and tqdm is not None:
+                bar = tqdm(batches, desc=f"{tc.model} epoch {epoch + 1}/{tc.epochs}", unit="it", leave=True)
+                it = bar
+            sums: dict[str, float] = {}
+            for i, bidx in enumerate(it):
+                batch = collate_fn([ds[j] for j in bidx])
+                pts, labels = batch_to_labels(batch)
+                if mcfg.variant == "seg":
+                    pred = model(pts)
+                    loss, terms = seg_loss(pred, labels, pts)
+                else:
+                    pred = model(pts, labels["grasp_points"], labels["grasp_points_valid"])
+                    loss, terms = grasp_loss(pred, labels, sbl_weights=sbl_w, alpha=mcfg.loss_alpha,
+                                             graspable_min_views=mcfg.graspable_min_views,
+                                             graspable_score_thresh=mcfg.graspable_score_thresh,
+                                             operation_score_thresh=mcfg.operation_score_thresh)
+                if not torch.isfinite(loss):
+                    raise FloatingPointError(f"non-finite loss at epoch {epoch} iteration {i}: {terms}")
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+                sched.step()
+                vals = {k: float(v) for k, v in terms.items()}
+                for k, v in vals.items():
+                    sums[k] = sums.get(k, 0.0) + v
+                log_f.write(json.dumps({"kind": "iter", "epoch": epoch, "iter": i, "step": epoch * steps + i,
+                                        "lr": sched.get_last_lr()[0], **vals}) + "\n")
+                if bar is not None:
+                    bar.set_postfix(loss=f"{vals['loss']:.3f}")
+            if bar is not None:
+                bar.close()
+            n = max(1, len(batches))
+            mean = {k: v / n for k, v in sums.items()}
+            dt = time.time() - t0
+            wall_before += dt
+            rec = {"kind": "epoch", "epoch": epoch, "epoch_time_s": dt, "wall_time_s": wall_before,
+                   "bn_momentum": bn_momentum(epoch), **mean}
+            history.append(rec)
+            log_f.write(json.dumps(rec) + "\n")
+            log_f.flush()
+            print(f"[train] {tc.model} epoch {epoch + 1}/{tc.epochs}: loss {mean.get('loss', float('nan')):.4f} "
+                  f"({dt:.1f} s, total {wall_before:.1f} s)", flush=True)
+            save_checkpoint(self.out / LAST, model, dataset_manifest_hash=mhash,
+                            extra=self._extra(epoch, history, wall_before, sc, steps),
+                            optimizer_state=opt.state_dict(), scheduler_state=sched.state_dict())
+        log_f.close()
+        return self._finish(model, mhash, history, wall_before, sc, steps)
+
+    def _extra(self, epoch, history, wall, sc, steps) -> dict:
+        return {"epoch": int(epoch), "train": self.tc.to_dict(), "sample": sc.to_dict(), "steps_per_epoch": steps,
+                "history": history, "wall_time_s": wall,
+                "final_losses": {k: v for k, v in (history[-1] if history else {}).items()
+                                 if k not in ("kind", "epoch")}}
+
+    def _finish(self, model, mhash, history, wall, sc, steps) -> dict:
+        epoch = history[-1]["epoch"] if history else -1
+        extra = self._extra(epoch, history, wall, sc, steps)
+        save_checkpoint(self.out / FINAL, model, dataset_manifest_hash=mhash, extra=extra)
+        summary = {
+            "model": self.tc.model, "preset": self.tc.preset, "config": model.config.to_dict(),
+            "train": self.tc.to_dict(), "sample": sc.to_dict(), "dataset_manifest_hash": mhash,
+            "dataset": str(self.tc.data), "epochs": epoch + 1, "steps_per_epoch": steps,
+            "first_epoch_losses": {k: v for k, v in history[0].items() if k != "kind"} if history else {},
+            "final_losses": extra["final_losses"], "wall_time_s": wall,
+            "epoch_times_s": [h["epoch_time_s"] for h in history],
+        }
+        try:
+            from sbgrasp import __version__ as v
+        except Exception:  # pragma: no cover
+            v = "unknown"
+        summary["sbgrasp_version"] = str(v)
+        (self.out / "final.json").write_text(json.dumps(summary, indent=1, default=str))
+        return summary
+
+
+def train(tc: TrainConfig, resume: bool = False) -> dict:
+    return Trainer(tc, resume=resume).run()

@@ -1,0 +1,180 @@
+"""Learned detectors (baseline, full, full+fs, full+obs) on a rendered observation."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+NAMES = ("baseline", "full", "full+fs", "full+obs")
+
+
+@pytest.fixture(scope="session")
+def observation():
+    from sbgrasp.training.detect import fresh_observation
+
+    obs, lo, hi = fresh_observation(3, clutter=True)
+    return obs, lo, hi
+
+
+def _inp(observation):
+    from sbgrasp.detectors.base import DetectorInput
+
+    obs, lo, hi = observation
+    return DetectorInput.from_observation(obs, workspace_min_m=lo, workspace_max_m=hi)
+
+
+@pytest.fixture(scope="session")
+def tiny_weights(tmp_path_factory):
+    """Untrained tiny-preset weights, biased so that seeds are graspable (and points foreground)."""
+    from sbgrasp.nn.checkpoint import save_checkpoint
+    from sbgrasp.nn.models import build_model, make_config
+
+    torch.manual_seed(0)
+    d = tmp_path_factory.mktemp("learned_weights")
+    paths = {}
+    for v in ("baseline", "full", "seg"):
+        m = build_model(make_config(v, "tiny"))
+        with torch.no_grad():
+            if v == "seg":
+                m.fg_head[-1].bias[:] = torch.tensor([-5.0, 5.0])
+            else:
+                m.approach.net[-1].bias[:2] = torch.tensor([-5.0, 5.0])
+        paths[v] = save_checkpoint(d / f"{v}_tiny.pt", m, dataset_manifest_hash="test")
+    return paths
+
+
+def _detector(name, w, **kw):
+    from sbgrasp.detectors.registry import load_detector
+
+    variant = "baseline" if name == "baseline" else "full"
+    return load_detector(name, weights=w[variant], seg_weights=w["seg"], **kw)
+
+
+def _check(g):
+    from sbgrasp.grasp import validate_grasp_array
+
+    assert g.ndim == 2 and g.shape[1] == 17
+    validate_grasp_array(g, rotation_tol=1e-2)
+    assert np.all(np.diff(g[:, 0]) <= 1e-12), "not score-sorted"
+    assert np.all((g[:, 1] >= 0) & (g[:, 1] <= 0.1))
+
+
+def test_registered():
+    from sbgrasp.detectors.registry import available_detectors
+
+    assert set(NAMES) <= set(available_detectors())
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_detector_returns_valid_sorted_grasps_and_cd_switch_changes_output(name, tiny_weights, observation):
+    inp = _inp(observation)
+    off = _detector(name, tiny_weights, collision_detection=False).detect(inp)
+    on_det = _detector(name, tiny_weights)  # CD on by default
+    on = on_det.detect(inp)
+    _check(off)
+    _check(on)
+    assert len(off) > 0
+    assert len(on) < len(off), "collision detection removed nothing"
+    t = on_det.inner.last_timing
+    assert set(t) == {"preprocess", "network", "decode", "cd"} and all(v >= 0 for v in t.values())
+    # camera-frame grasps near the observed cloud (in front of the camera, within the depth range)
+    z = off[:, 15]
+    d = observation[0]["depth"]
+    assert np.all(z > 0) and np.all(z < d[d > 0].max() + 0.05)
+
+
+def test_detector_is_deterministic(tiny_weights, observation):
+    inp = _inp(observation)
+    a = _detector("full", tiny_weights).detect(inp)
+    b = _detector("full", tiny_weights).detect(inp)
+    np.testing.assert_array_equal(a, b)
+
+
+class _NoClusters(torch.nn.Module):
+    """A segmentation 'net' that finds nothing: all points background, K = 0 clusters."""
+
+    def forward(self, points):
+        B, N, _ = points.shape
+        logits = torch.zeros(B, N, 2)
+        logits[..., 0] = 1.0
+        return {"fg_logits": logits, "center_offsets": torch.zeros(B, N, 3)}
+
+    def segment(self, points, pred=None):
+        return [torch.full((points.shape[1],), -1, dtype=torch.long) for _ in range(points.shape[0])]
+
+
+@pytest.mark.parametrize("name", ["full+obs", "full+fs"])
+def test_obs_and_fs_with_no_clusters_fall_back_to_plain_seeds(name, tiny_weights, observation):
+    inp = _inp(observation)
+    plain = _detector("full", tiny_weights, collision_detection=False).detect(inp)
+    det = _detector(name, tiny_weights, collision_detection=False)
+    used = det.detect(inp)
+    assert det.inner.last_strategy_used == (2 if name == "full+obs" else 1)
+    det.inner.seg_model = _NoClusters()
+    g = det.detect(inp)
+    assert det.inner.last_strategy_used == 0
+    np.testing.assert_allclose(g, plain, atol=1e-6)
+    if name == "full+obs":  # (FS over an all-foreground cloud is FPS over all points = the plain seeds)
+        assert not (len(used) == len(plain) and np.allclose(used, plain))
+
+
+def test_preprocess_keeps_the_workspace_and_samples_n(observation):
+    from sbgrasp.detectors.learned import preprocess
+
+    inp = _inp(observation)
+    pts, scene = preprocess(inp, 5000, np.random.default_rng(0))
+    assert pts.shape == (5000, 3) and len(scene) > 0
+    T = inp.T_world_cam
+    w = scene @ T[:3, :3].T + T[:3, 3]
+    lo, hi = np.asarray(inp.workspace_min_m), np.asarray(inp.workspace_max_m)
+    assert np.all(w[:, :2] >= lo[:2] - 1e-9) and np.all(w[:, :2] <= hi[:2] + 1e-9)
+    assert np.all(w[:, 2] >= lo[2] - 0.02 - 1e-9)
+    assert (w[:, 2] > lo[2] + 0.01).mean() > 0.05  # objects are in it
+
+
+def test_missing_weights_name_the_rebuild_command(tmp_path):
+    from sbgrasp.detectors.learned import LearnedDetector
+
+    with pytest.raises(FileNotFoundError, match="train_shipped"):
+        LearnedDetector("full", weights=tmp_path / "nope.pt")
+
+
+def test_detect_cli_writes_grasps_and_picture(tiny_weights, observation, tmp_path, monkeypatch):
+    import sbgrasp.detectors.learned as L
+    from sbgrasp.grasp import load_grasps
+    from sbgrasp.training.detect import run_detect
+
+    obs, lo, hi = observation
+    f = tmp_path / "obs.npz"
+    np.savez(f, **obs, workspace_min_m=np.asarray(lo), workspace_max_m=np.asarray(hi))
+    monkeypatch.setattr(L, "weights_path", lambda v, preset="cpu": tiny_weights[v])
+    info = run_detect("full", tmp_path / "out", observation=str(f), top=10)
+    g = load_grasps(tmp_path / "out" / "grasps.npy")
+    _check(g)
+    assert info["grasps"] == len(g)
+    from PIL import Image
+
+    im = np.asarray(Image.open(tmp_path / "out" / "grasps.png"))
+    assert im.shape[:2] == obs["depth"].shape
+    assert not np.array_equal(im[..., :3], obs["rgb"][..., :3])
+
+
+SHIPPED = [n for n in NAMES]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_weights(name, observation):
+    from sbgrasp.detectors.learned import weights_path
+
+    need = ["baseline" if name == "baseline" else "full"] + (["seg"] if "+" in name else [])
+    if not all(weights_path(v).is_file() for v in need):
+        pytest.skip("shipped weights not built (scripts/train_shipped.sh)")
+    from sbgrasp.detectors.registry import load_detector
+
+    det = load_detector(name)
+    g = det.detect(_inp(observation))
+    _check(g)
+    for v in need:
+        assert weights_path(v).stat().st_size < 5e6

@@ -1,0 +1,132 @@
+"""Trainer: loss goes down, checkpoints every epoch, resume, corrupt / mismatched checkpoints, CLI."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+pytest.importorskip("torch")
+
+
+@pytest.fixture(scope="session")
+def tiny_data(tmp_path_factory):
+    """The ``tiny`` dataset preset on the primitive library (shared with test_dataset.py's fixture path)."""
+    from sbgrasp.data.primitives import build_tiny_dataset
+
+    return build_tiny_dataset(tmp_path_factory.getbasetemp() / "sbgrasp_tiny")
+
+
+def _tc(data, out, **kw):
+    from sbgrasp.training.trainer import TrainConfig
+
+    base = dict(model="baseline", preset="tiny", data=str(data), out=str(out), epochs=2, progress=False,
+                batch_size=1, max_frames=2, seed=0)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_bn_momentum_schedule():
+    from sbgrasp.training.trainer import bn_momentum
+
+    assert [bn_momentum(e) for e in range(6)] == [0.5, 0.5, 0.25, 0.25, 0.125, 0.125]
+    assert bn_momentum(100) == 0.001
+
+
+def test_short_training_lowers_the_loss_and_writes_checkpoints(tiny_data, tmp_path):
+    from sbgrasp.nn.checkpoint import load_checkpoint
+    from sbgrasp.training.trainer import train
+
+    out = tmp_path / "run"
+    s = train(_tc(tiny_data, out, epochs=8, max_frames=1, augment=False, lr=1e-2))
+    assert (out / "last.pt").is_file() and (out / "final.pt").is_file()
+    first, last = s["first_epoch_losses"]["loss"], s["final_losses"]["loss"]
+    assert last < first, (first, last)
+    lines = [json.loads(x) for x in (out / "losses.jsonl").read_text().splitlines()]
+    assert sum(r["kind"] == "iter" for r in lines) == 8 and sum(r["kind"] == "epoch" for r in lines) == 8
+    model, meta = load_checkpoint(out / "final.pt", variant="baseline", preset="tiny")
+    assert meta["dataset_manifest_hash"] and meta["dataset_manifest_hash"] == s["dataset_manifest_hash"]
+    assert meta["extra"]["epoch"] == 7 and meta["extra"]["train"]["epochs"] == 8
+    assert meta["sbgrasp_version"]
+    _, lm = load_checkpoint(out / "last.pt")
+    assert "optimizer" in lm and "scheduler" in lm
+    summary = json.loads((out / "final.json").read_text())
+    assert summary["preset"] == "tiny" and summary["epochs"] == 8 and summary["wall_time_s"] > 0
+
+
+@pytest.mark.parametrize("model", ["full", "seg"])
+def test_resume_continues_from_the_saved_epoch_and_matches_an_uninterrupted_run(tiny_data, tmp_path, model):
+    from sbgrasp.nn.checkpoint import load_checkpoint
+    from sbgrasp.training.trainer import train
+
+    ref = train(_tc(tiny_data, tmp_path / "ref", model=model, epochs=3))
+    part = train(_tc(tiny_data, tmp_path / "res", model=model, epochs=3, stop_after=1))
+    assert part == {"interrupted": True, "epoch": 0}
+    _, meta = load_checkpoint(tmp_path / "res" / "last.pt")
+    assert meta["extra"]["epoch"] == 0
+    res = train(_tc(tiny_data, tmp_path / "res", model=model, epochs=3), resume=True)
+    hist = load_checkpoint(tmp_path / "res" / "final.pt")[1]["extra"]["history"]
+    assert [h["epoch"] for h in hist] == [0, 1, 2] and res["epochs"] == 3
+    lines = [json.loads(x) for x in (tmp_path / "res" / "losses.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in lines if r["kind"] == "epoch"] == [0, 1, 2]
+    a = load_checkpoint(tmp_path / "ref" / "final.pt")[0].state_dict()
+    b = load_checkpoint(tmp_path / "res" / "final.pt")[0].state_dict()
+    for k in a:
+        assert torch.allclose(a[k].float(), b[k].float(), atol=1e-5), k
+    assert res["final_losses"]["loss"] == pytest.approx(ref["final_losses"]["loss"], rel=1e-4)
+
+
+def test_corrupt_or_mismatched_checkpoint_gives_a_clear_error(tiny_data, tmp_path):
+    from sbgrasp.nn.checkpoint import CheckpointError
+    from sbgrasp.training.trainer import train
+
+    out = tmp_path / "run"
+    train(_tc(tiny_data, out, epochs=2, stop_after=1))
+    # mismatched: a seg run resumed over a baseline checkpoint
+    with pytest.raises(CheckpointError, match="baseline"):
+        train(_tc(tiny_data, out, model="seg", epochs=2), resume=True)
+    # mismatched schedule
+    with pytest.raises(CheckpointError, match="epochs"):
+        train(_tc(tiny_data, out, epochs=5), resume=True)
+    # corrupt file
+    raw = (out / "last.pt").read_bytes()
+    (out / "last.pt").write_bytes(raw[: len(raw) // 2])
+    with pytest.raises(CheckpointError, match="cannot read checkpoint"):
+        train(_tc(tiny_data, out, epochs=2), resume=True)
+
+
+def test_cli_train_and_corrupt_resume(tiny_data, tmp_path, capsys):
+    from sbgrasp.cli import main
+
+    out = tmp_path / "cli"
+    rc = main(["train", "--model", "full", "--preset", "tiny", "--data", str(tiny_data), "--out", str(out),
+               "--epochs", "1", "--max-frames", "1", "--no-progress"])
+    assert rc == 0 and (out / "final.pt").is_file()
+    (out / "last.pt").write_bytes(b"not a checkpoint")
+    rc = main(["train", "--model", "full", "--preset", "tiny", "--data", str(tiny_data), "--out", str(out),
+               "--epochs", "1", "--max-frames", "1", "--no-progress", "--resume"])
+    assert rc == 2
+    assert "cannot read checkpoint" in capsys.readouterr().out
+
+
+def test_batch_to_labels_pads_and_scores():
+    import numpy as np
+
+    from sbgrasp.training.trainer import batch_to_labels
+
+    V, A, D = 300, 12, 4
+    mu = np.zeros((3, V, A, D), np.float32)
+    mu[0, 0, 0, 0] = 0.2
+    mu[1, 0, 0, 0] = 0.4
+    batch = {
+        "point_clouds": torch.zeros(2, 16, 3), "objectness_label": torch.zeros(2, 16, dtype=torch.long),
+        "cloud_labels": torch.zeros(2, 16, dtype=torch.long),
+        "grasp_points": [[torch.zeros(3, 3)], []], "grasp_mu": [[torch.from_numpy(mu)], []],
+        "grasp_widths": [[torch.full((3, V, A, D), 0.05)], []], "grasp_tolerance": [[torch.zeros(3, V, A, D)], []],
+    }
+    pts, lab = batch_to_labels(batch)
+    assert lab["grasp_points"].shape == (2, 3, 3)
+    assert lab["grasp_points_valid"].tolist() == [[True] * 3, [False] * 3]
+    assert lab["grasp_scores"][0, 0, 0, 0, 0] == pytest.approx(float(np.log(0.4 / 0.2)))
+    assert lab["grasp_scores"][0, 1, 0, 0, 0] == 0.0 and lab["grasp_scores"][0, 2].abs().sum() == 0
