@@ -233,3 +233,11 @@ def test_cli_tiny_on_the_shipped_library(tmp_path, monkeypatch):
     ds = DatasetDir(tmp_path / "tiny")
     assert ds.manifest["status"] == "complete" and len(ds.scenes()) == 4
     assert elapsed < 60, elapsed
+
+
+def test_best_widths_of_an_object_without_visible_points():
+    import numpy as np
+
+    from sbgrasp.data.histogram import best_widths
+
+    assert best_widths(np.zeros((0, 300, 12, 4)), np.zeros((0, 300, 12, 4))).shape == (0,)

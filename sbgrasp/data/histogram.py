@@ -39,10 +39,10 @@ def width_bins(widths: np.ndarray, edges: np.ndarray | None = None) -> np.ndarra
 def best_widths(mu: np.ndarray, width: np.ndarray) -> np.ndarray:
     """(P,) width of each point's best grasp (smallest mu > 0 over V x A x D; -1 if none)."""
     P = mu.shape[0]
+    if P == 0 or np.asarray(mu).size == 0:  # an object with no visible labelled point
+        return np.full(P, -1.0, dtype=np.float32)
     m = np.asarray(mu, dtype=np.float32).reshape(P, -1)
     w = np.asarray(width, dtype=np.float32).reshape(P, -1)
-    if m.shape[1] == 0 or P == 0:
-        return np.full(P, -1.0, dtype=np.float32)
     key = np.where(m > 0, m, np.inf)
     j = np.argmin(key, axis=1)
     out = w[np.arange(P), j].astype(np.float32)

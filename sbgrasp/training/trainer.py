@@ -34,30 +34,6 @@ from sbgrasp.nn.models import build_model, make_config, set_bn_momentum
 LAST = "last.pt"
 
 
-def _guard_empty_best_widths() -> None:
-    """``sbgrasp.data.histogram.best_widths`` fails on an object with no visible labelled point
-    (``reshape(0, -1)`` of an empty array); until the data module handles it, the dataset
-    uses this guarded version (same result otherwise)."""
-    import sbgrasp.data.dataset as dsmod
-    import sbgrasp.data.histogram as histmod
-
-    orig = dsmod.best_widths
-    if getattr(orig, "_sbgrasp_guarded", False):
-        return
-    try:
-        orig(np.zeros((0, 2, 2, 2), np.float32), np.zeros((0, 2, 2, 2), np.float32))
-        return  # fixed upstream
-    except ValueError:
-        pass
-
-    def guarded(mu, width):
-        if np.asarray(mu).shape[0] == 0:
-            return np.zeros(0, dtype=np.float32)
-        return orig(mu, width)
-
-    guarded._sbgrasp_guarded = True
-    dsmod.best_widths = guarded
-    histmod.best_widths = guarded
 FINAL = "final.pt"
 LOG = "losses.jsonl"
 
@@ -122,7 +98,6 @@ def manifest_hash(data_dir) -> str:
 def _sbl_weights(data_dir) -> torch.Tensor:
     from sbgrasp.data.histogram import HISTOGRAM_FILE, compute_histogram, load_histogram, save_histogram
 
-    _guard_empty_best_widths()
     p = Path(data_dir) / HISTOGRAM_FILE
     if p.is_file():
         hist = load_histogram(p)
@@ -189,7 +164,6 @@ class Trainer:
     def _dataset(self, mcfg):
         from sbgrasp.data.dataset import GraspDataset, SampleConfig
 
-        _guard_empty_best_widths()
         sc = SampleConfig(num_points=mcfg.num_points, ncm=bool(mcfg.ncm and mcfg.variant == "full"),
                           grasp_points_per_object=self.tc.grasp_points_per_object, seed=self.tc.seed,
                           augment=self.tc.augment)
