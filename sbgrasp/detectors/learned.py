@@ -73,7 +73,7 @@ def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg
         blo = world[fg].min(axis=0) - margin_m
         bhi = world[fg].max(axis=0) + margin_m
         blo[2] = min(blo[2], lo[2] - margin_m)
-        keep = np.all((world >= blo) & (world <= bhi), axis=1)
+        keep = np.all((world >= blo) & (world <= bhi), axis=1) & in_ws  # never past the workspace box
     else:
         keep = in_ws & (world[:, 2] >= lo[2] - margin_m)
     scene = cam[keep]
@@ -128,8 +128,9 @@ class LearnedDetector:
         with torch.no_grad():
             pred = predict_with_sampling(self.model, x, self.strategy, seg_model=self.seg_model, graspable_only=True)
         t2 = time.perf_counter()
-        grasps = decode_predictions(pred, graspable_only=True)[0]
-        grasps[:, 1] = np.clip(grasps[:, 1], 0.0, 0.1)  # the float32 clamp can read 0.1000000015
+        # float64 rows, widths clipped in float64 (a float32 0.1 reads 0.1000000015)
+        grasps = np.asarray(decode_predictions(pred, graspable_only=True)[0], dtype=np.float64)
+        grasps[:, 1] = np.clip(grasps[:, 1], 0.0, 0.1)
         self.last_strategy_used = int(pred["strategy_used"][0])
         t3 = time.perf_counter()
         if self.collision_detection and len(grasps):

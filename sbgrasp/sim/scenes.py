@@ -186,9 +186,11 @@ class SceneBuilder:
         self.current = None
 
     def _load(self, info: ObjectInfo, position, quat) -> int:
-        # the URDF's inertia tensor (computed from the mesh) rather than PyBullet's box estimate
-        return self.cell.world.load_urdf(info.urdf_path, position, quat,
-                                         flags=self.cell.world.pb.URDF_USE_INERTIA_FROM_FILE)
+        # PyBullet's own inertia from the collision shape's bounding box (plus margin), not the URDF's
+        # mesh inertia: measured, the mesh inertia let the 5 g cube squirt out of the grip in 12 of 20
+        # seeded known-good grasps (20 of 20 hold with the default); mass and centre of mass still
+        # come from the URDF
+        return self.cell.world.load_urdf(info.urdf_path, position, quat)
 
     def _settle_and_prune(self, objects: list[SceneObject], max_s: float) -> tuple[list[SceneObject], list[dict], float]:
         world = self.cell.world
