@@ -39,20 +39,20 @@ def test_short_training_lowers_the_loss_and_writes_checkpoints(tiny_data, tmp_pa
     from sbgrasp.training.trainer import train
 
     out = tmp_path / "run"
-    s = train(_tc(tiny_data, out, epochs=8, max_frames=1, augment=False, lr=1e-2))
+    s = train(_tc(tiny_data, out, epochs=16, max_frames=1, augment=False, lr=3e-3))  # overfit one frame
     assert (out / "last.pt").is_file() and (out / "final.pt").is_file()
     first, last = s["first_epoch_losses"]["loss"], s["final_losses"]["loss"]
     assert last < first, (first, last)
     lines = [json.loads(x) for x in (out / "losses.jsonl").read_text().splitlines()]
-    assert sum(r["kind"] == "iter" for r in lines) == 8 and sum(r["kind"] == "epoch" for r in lines) == 8
+    assert sum(r["kind"] == "iter" for r in lines) == 16 and sum(r["kind"] == "epoch" for r in lines) == 16
     model, meta = load_checkpoint(out / "final.pt", variant="baseline", preset="tiny")
     assert meta["dataset_manifest_hash"] and meta["dataset_manifest_hash"] == s["dataset_manifest_hash"]
-    assert meta["extra"]["epoch"] == 7 and meta["extra"]["train"]["epochs"] == 8
+    assert meta["extra"]["epoch"] == 15 and meta["extra"]["train"]["epochs"] == 16
     assert meta["sbgrasp_version"]
     _, lm = load_checkpoint(out / "last.pt")
     assert "optimizer" in lm and "scheduler" in lm
     summary = json.loads((out / "final.json").read_text())
-    assert summary["preset"] == "tiny" and summary["epochs"] == 8 and summary["wall_time_s"] > 0
+    assert summary["preset"] == "tiny" and summary["epochs"] == 16 and summary["wall_time_s"] > 0
 
 
 @pytest.mark.parametrize("model", ["full", "seg"])
