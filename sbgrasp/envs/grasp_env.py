@@ -140,8 +140,7 @@ class GraspEnv(gym.Env):
         self.cell = Cell(self.cell_config)
         self.builder = SceneBuilder(self.cell, catalogue)
         if self.scene_kind == "isolated":
-            pool = objects or self.builder.catalogue.names(scale_class="GSS")
-            pool = [n for n in pool]
+            pool = list(objects or self.builder.catalogue.names(scale_class="GSS"))
             for n in pool:
                 self.builder.catalogue.get(n)
             self._isolated_pool = sorted(pool)

@@ -39,7 +39,6 @@ class Gripper:
         self.left = link_index["finger_left"]
         self.right = link_index["finger_right"]
         self.pad_links = (self.left, self.right)
-        self.hand_links = {link_index[n] for n in ("gripper", "finger_left", "finger_right")}
         self._gear = self.pb.createConstraint(
             body_id, self.left, body_id, self.right, self.pb.JOINT_GEAR, [0, 1, 0], [0, 0, 0], [0, 0, 0]
         )
@@ -79,7 +78,7 @@ class Gripper:
         self.pb.setJointMotorControl2(self.body_id, self.right, self.pb.VELOCITY_CONTROL,
                                       targetVelocity=-self.config.close_speed_m_s, force=0.0)
 
-    def close(self, max_time_s: float = 0.7, arm_hold=None) -> float:
+    def close(self, max_time_s: float = 0.7) -> float:
         """Close until the fingers stop (or ``max_time_s``); returns simulated seconds used."""
         self.command_close()
         used, dt = 0.0, self.world.physics.dt_s
@@ -116,6 +115,3 @@ class Gripper:
         """True when both pads touch ``body_id`` (the object is held between the jaws)."""
         left, right = self.pad_contacts(body_id)
         return left and right
-
-    def bodies_between_pads(self, candidates: list[int]) -> list[int]:
-        return [b for b in candidates if self.is_gripping(b)]

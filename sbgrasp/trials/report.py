@@ -116,7 +116,9 @@ def config_highlights(config: dict) -> list[tuple[str, str]]:
     noise = _find_setting(env, ("noise", "noise_model", "depth_noise"), "camera")
     if noise is not None:
         out.append(("camera noise", _short(noise)))
-    renderer = _find_setting(env, ("renderer",), "camera")
+    # the renderer that actually rendered (the runner records it at env["renderer"]), else the request
+    renderer = env.get("renderer") if isinstance(env, dict) and isinstance(env.get("renderer"), str) \
+        else _find_setting(env, ("renderer",), "camera")
     if renderer is not None:
         out.append(("renderer", _short(renderer)))
     return out
