@@ -1,10 +1,11 @@
-"""Detectors that fail on purpose, for the runner's crash-isolation tests (used as module:callable)."""
+"""Detectors that fail or degrade on purpose, for the crash-isolation and regression-check tests (module:callable)."""
 
 import ctypes
 import os
 
 import numpy as np
 
+from sbgrasp.detectors.antipodal import AntipodalDetector
 from sbgrasp.detectors.oracle import OracleDetector
 
 
@@ -54,6 +55,21 @@ class ShiftedOracle(OracleDetector):
     def detect(self, inp):
         g = super().detect(inp).copy()
         if len(g):
-            approach = g[:, 4:13].reshape(-1, 3, 3)[:, :, 0]
-            g[:, 13:16] -= 0.02 * approach
+            closing = g[:, 4:13].reshape(-1, 3, 3)[:, :, 1]
+            g[:, 13:16] += 0.02 * closing
+        return g
+
+
+class ShiftedAntipodal(AntipodalDetector):
+    """A degraded cloud detector for the AP check: the antipodal grasps moved 2 cm sideways along
+    their closing axis, so one finger sits inside the object. (Pulling back along the approach is
+    no degradation for AP: the closing line of a pulled-back grasp still crosses most objects.)"""
+
+    name = "shifted_antipodal"
+
+    def detect(self, inp):
+        g = super().detect(inp).copy()
+        if len(g):
+            closing = g[:, 4:13].reshape(-1, 3, 3)[:, :, 1]
+            g[:, 13:16] += 0.02 * closing
         return g

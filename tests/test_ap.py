@@ -130,3 +130,23 @@ def test_eval_ap_command(tiny, gt_dir, tmp_path, capsys):
     assert rep["splits"]["seen"]["standard"]["AP"] > 80 and rep["config"]["top_k"] == 50
     assert rep["scale_config"]["top_k"] == 20 and rep["scale_config"]["per_object"] == 5
     assert "similar" not in rep["splits"]
+
+
+def test_eval_ap_runs_a_detector_on_the_test_frames_and_resumes(tiny, tmp_path, capsys):
+    from sbgrasp.cli import main
+    from sbgrasp.data.layout import DatasetDir
+    from sbgrasp.evaluation.predict import predict_dataset
+
+    gdir = tmp_path / "grasps"
+    assert main(["eval-ap", "--detector", "antipodal", "--grasps", str(gdir), "--data", str(tiny["data"]),
+                 "--split", "seen", "--out", str(tmp_path / "r.json")]) == 0
+    ds = DatasetDir(tiny["data"])
+    want = {(sid, f) for sid in ds.scenes("seen") for f in ds.frames(sid)}
+    files = {(p.parent.name, int(p.stem)) for p in gdir.glob("*/*.npy")}
+    assert files == want
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["missing_grasp_files"] == 0 and rep["num_grasps"] > 0
+    again = predict_dataset("antipodal", tiny["data"], gdir, splits=("seen",))
+    assert again["frames_predicted_now"] == 0 and again["frames"] == len(want)
+    with pytest.raises(ValueError, match="privileged"):
+        predict_dataset("oracle", tiny["data"], tmp_path / "o", splits=("seen",))

@@ -65,3 +65,54 @@ def test_cli_check_exit_codes(tmp_path, capsys):
     assert main(["bench", "update", str(tmp_path / "m"), "--why", "test", "--reference", str(ref)]) == 0
     assert main(["bench", "check", str(tmp_path / "m"), "--against", str(ref)]) == 0
     assert json.loads(ref.read_text())["why"] == "test"
+
+
+def test_sign_flip_p():
+    from sbgrasp.bench.check import sign_flip_p
+
+    assert sign_flip_p([0.0, 0.0]) == 1.0
+    assert sign_flip_p([-1.0] * 5) == pytest.approx(1 / 32)
+    assert sign_flip_p([1.0] * 5) == 1.0
+    assert 0.3 < sign_flip_p([-1.0, 1.0, -2.0, 2.0]) < 0.8
+    assert sign_flip_p([-1.0] * 20) < 1e-3  # Monte Carlo branch
+
+
+def _ap_fig(values, dataset_hash="h"):
+    frames = [{"scene_id": "s", "frame": i, "AP": v, "AP_S": v / 2, "AP_M": v, "AP_L": v} for i, v in enumerate(values)]
+    mean = sum(values) / len(values)
+    return {"ap": {"a": {"dataset_hash": dataset_hash, "AP": mean, "AP_S": mean / 2, "AP_M": mean, "AP_L": mean,
+                         "per_frame": frames}}}
+
+
+def test_ap_check_pairs_frames():
+    from sbgrasp.bench.check import check_ap
+
+    ref = _ap_fig([20.0, 30.0, 10.0, 40.0, 25.0, 15.0])
+    assert all(v.verdict == "pass" for v in check_ap(ref, ref, 0.05))
+    worse = _ap_fig([10.0, 20.0, 5.0, 30.0, 15.0, 5.0])
+    v = {x.figure: x for x in check_ap(ref, worse, 0.05)}
+    assert v["a.AP"].verdict == "FAIL" and v["a.AP_S"].verdict == "FAIL"
+    assert v["a.AP"].p_value == pytest.approx(1 / 64)
+    mixed = _ap_fig([10.0, 40.0, 5.0, 45.0, 25.0, 15.0])
+    assert check_ap(ref, mixed, 0.05)[0].verdict == "pass"
+    other = _ap_fig([20.0, 30.0, 10.0, 40.0, 25.0, 15.0], dataset_hash="other")
+    assert check_ap(ref, other, 0.05)[0].verdict == "FAIL"
+    assert check_ap(ref, {"ap": {}}, 0.05)[0].verdict == "missing"
+
+
+@pytest.mark.slow
+def test_ap_entries_identical_runs_pass_and_shifted_grasps_fail(tmp_path):
+    from sbgrasp.bench.check import check_ap
+    from sbgrasp.bench.run import ap_figures
+    from sbgrasp.bench.suite import APEntry, Suite
+
+    suite = Suite(name="t", ap=(APEntry("ref", "antipodal"), APEntry("again", "antipodal"),
+                                APEntry("bad", "tests.crashing_detectors:ShiftedAntipodal")), ap_dataset="ci")
+    figs = ap_figures(suite, tmp_path, progress=False)
+    assert figs["ref"]["frames"] == 16 and figs["ref"]["AP"] > 5.0
+    assert figs["again"]["per_frame"] == figs["ref"]["per_frame"]
+    ref = {"ap": {"x": figs["ref"]}}
+    assert all(v.verdict == "pass" for v in check_ap(ref, {"ap": {"x": figs["again"]}}, 0.05))
+    v = {x.figure: x for x in check_ap(ref, {"ap": {"x": figs["bad"]}}, 0.05)}
+    assert figs["bad"]["AP"] < figs["ref"]["AP"]
+    assert v["x.AP"].verdict == "FAIL", v["x.AP"]

@@ -178,3 +178,15 @@ def test_shipped_weights(name, observation):
     _check(g)
     for v in need:
         assert weights_path(v).stat().st_size < 5e6
+
+
+def test_name_at_weights_spec_loads_other_checkpoints(tiny_weights, observation, tmp_path):
+    from sbgrasp.detectors.registry import load_detector
+
+    det = load_detector(f"full@{tiny_weights['full']}", seg_weights=tiny_weights["seg"])
+    assert det.name == f"full@{tiny_weights['full']}"
+    _check(det.detect(_inp(observation)))
+    with pytest.raises(FileNotFoundError, match="no weights file"):
+        load_detector(f"full@{tmp_path / 'missing.pt'}")
+    with pytest.raises(ValueError, match="unknown detector"):
+        load_detector(f"fancy@{tiny_weights['full']}")

@@ -3,7 +3,8 @@
 Quality: a drop in SR or SCR fails only when it is statistically significant at the suite's
 sample size (level ``alpha``): isolated SR is paired trial by trial (same seeds) with a
 one-sided exact McNemar test; clutter SR and SCR use a one-sided Fisher exact test on pooled
-attempts / objects. Speed: each probe's time is divided by the reference workload timed in the
+attempts / objects; AP, AP_S, AP_M and AP_L are paired frame by frame (same test frames) with a
+one-sided sign-flip permutation test on the per-frame differences. Speed: each probe's time is divided by the reference workload timed in the
 same run; it fails when that ratio exceeds the reference ratio x (1 + speed_tolerance).
 """
 
@@ -78,6 +79,58 @@ def check_quality(ref: dict, new: dict, alpha: float) -> list[Verdict]:
     return out
 
 
+AP_FIGURES = ("AP", "AP_S", "AP_M", "AP_L")
+
+
+def sign_flip_p(diffs, n_resamples: int = 20000, seed: int = 0) -> float:
+    """One-sided p of a paired mean drop: P(mean of randomly signed |d| <= mean d) under no change.
+
+    Exact enumeration up to 16 non-zero differences, else ``n_resamples`` seeded sign draws.
+    """
+    import numpy as np
+
+    d = np.asarray([x for x in diffs if x != 0.0], dtype=np.float64)
+    if len(d) == 0:
+        return 1.0
+    obs = d.sum()
+    a = np.abs(d)
+    if len(d) <= 16:
+        signs = ((np.arange(2 ** len(d))[:, None] >> np.arange(len(d))) & 1) * 2 - 1
+    else:
+        signs = np.random.default_rng(seed).choice([-1, 1], size=(n_resamples, len(d)))
+    sums = signs @ a
+    return float(np.mean(sums <= obs + 1e-9))
+
+
+def check_ap(ref: dict, new: dict, alpha: float) -> list[Verdict]:
+    out = []
+    for aid, ra in ref.get("ap", {}).items():
+        na = new.get("ap", {}).get(aid)
+        if na is None:
+            out.append(Verdict(f"{aid}.AP", ra.get("AP"), None, None, None, "missing", "not measured"))
+            continue
+        rf = {(f["scene_id"], f["frame"]): f for f in ra.get("per_frame", [])}
+        nf = {(f["scene_id"], f["frame"]): f for f in na.get("per_frame", [])}
+        if ra.get("dataset_hash") != na.get("dataset_hash") or set(rf) != set(nf):
+            out.append(Verdict(f"{aid}.AP", ra.get("AP"), na.get("AP"), None, None, "FAIL",
+                               f"test frames differ from the reference (dataset {na.get('dataset_hash')} vs "
+                               f"{ra.get('dataset_hash')}): not comparable; update the reference"))
+            continue
+        keys = sorted(rf)
+        for fig in AP_FIGURES:
+            if ra.get(fig) is None:
+                continue
+            diffs = [nf[k].get(fig, 0.0) - rf[k].get(fig, 0.0) for k in keys]
+            p = sign_flip_p(diffs)
+            worse = sum(x < 0 for x in diffs)
+            better = sum(x > 0 for x in diffs)
+            note = f"paired on {len(keys)} frames: {worse} worse, {better} better (sign-flip, one-sided)"
+            out.append(_verdict(f"{aid}.{fig}", ra[fig], na.get(fig), p, alpha, note))
+    for aid in sorted(set(new.get("ap", {})) - set(ref.get("ap", {}))):
+        out.append(Verdict(f"{aid}.AP", None, new["ap"][aid].get("AP"), None, None, "new", "no reference yet"))
+    return out
+
+
 def _verdict(name, ref_v, new_v, p, alpha, note) -> Verdict:
     if new_v is None or ref_v is None:
         return Verdict(name, ref_v, new_v, None, None, "FAIL" if new_v is None else "new", note)
@@ -105,7 +158,8 @@ def check_speed(ref: dict, new: dict, tolerance: float) -> list[Verdict]:
 
 
 def check(figures: dict, reference: dict, alpha: float = 0.05, speed_tolerance: float = 0.5) -> list[Verdict]:
-    return check_quality(reference, figures, alpha) + check_speed(reference, figures, speed_tolerance)
+    return (check_quality(reference, figures, alpha) + check_ap(reference, figures, alpha)
+            + check_speed(reference, figures, speed_tolerance))
 
 
 def format_table(verdicts: list[Verdict]) -> str:
@@ -135,12 +189,15 @@ def write_check_report(verdicts: list[Verdict], figures: dict, reference: dict, 
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    q = [v for v in verdicts if v.reference is not None and v.measured is not None and not v.figure.startswith("speed.")]
-    s = [v for v in verdicts if v.reference is not None and v.measured is not None and v.figure.startswith("speed.")]
-    fig = Figure(figsize=(10, 4))
+    both = [v for v in verdicts if v.reference is not None and v.measured is not None]
+    q = [v for v in both if v.figure.endswith((".sr", ".scr"))]
+    a = [v for v in both if v.figure.rsplit(".", 1)[-1] in AP_FIGURES]
+    s = [v for v in both if v.figure.startswith("speed.")]
+    panels = [(q, "quality (rate)"), (a, "AP (%)"), (s, "speed (ratio to reference workload)")]
+    fig = Figure(figsize=(15, 4))
     FigureCanvasAgg(fig)
-    for ax_i, (items, title) in enumerate(((q, "quality (rate)"), (s, "speed (ratio to reference workload)"))):
-        ax = fig.add_subplot(1, 2, ax_i + 1)
+    for ax_i, (items, title) in enumerate(panels):
+        ax = fig.add_subplot(1, 3, ax_i + 1)
         if items:
             xs = range(len(items))
             ax.bar([x - 0.2 for x in xs], [v.reference for v in items], 0.4, label="reference", color="#9aa5b1")

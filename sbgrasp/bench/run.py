@@ -52,6 +52,39 @@ def quality_figures(run_dir: Path) -> dict:
     return out
 
 
+def ap_figures(suite: Suite, out: Path, progress: bool = True) -> dict:
+    """AP of each AP entry on the test frames of the suite's dataset preset (generated into OUT/ap_data).
+
+    Per entry: the overall AP / AP_S / AP_M / AP_L and ``per_frame`` (the paired unit of the check).
+    """
+    from sbgrasp.data.generate import generate_dataset
+    from sbgrasp.data.presets import preset
+    from sbgrasp.detectors.registry import load_detector
+    from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate
+    from sbgrasp.evaluation.predict import predict_dataset
+
+    cfg = preset(suite.ap_dataset)
+    data = out / "ap_data"
+    if progress:
+        print(f"[bench] AP dataset {cfg.name} -> {data}", flush=True)
+    manifest = generate_dataset(cfg, data, workers=1, progress=False, log=lambda m: None)
+    result = {}
+    for entry in suite.ap:
+        if progress:
+            print(f"[bench] {entry.id}: AP of {entry.detector}", flush=True)
+        gdir = out / "ap" / entry.id
+        rec = predict_dataset(load_detector(entry.detector, **entry.detector_kwargs), data, gdir, progress=progress)
+        rep = evaluate(gdir, data, config=APConfig(), scale_config=ScaleAPConfig())
+        ov = rep["overall"]
+        result[entry.id] = {
+            "detector": entry.detector, "dataset": cfg.name, "dataset_hash": manifest["config_hash"],
+            "AP": ov["standard"]["AP"], **{k: ov["scale"][k] for k in ("AP_S", "AP_M", "AP_L")},
+            "frames": len(rep["per_frame"]), "seconds_per_frame": rec["seconds_per_frame"],
+            "per_frame": rep["per_frame"],
+        }
+    return result
+
+
 def run_suite(suite: Suite, out_dir: str | Path, progress: bool = True) -> dict:
     from sbgrasp.bench.probes import run_probes
     from sbgrasp.trials.runner import RunOptions, run_trials
@@ -72,6 +105,8 @@ def run_suite(suite: Suite, out_dir: str | Path, progress: bool = True) -> dict:
         figures["quality"][entry.id] = {"protocol": proto.name, "detector": entry.detector, **quality_figures(run_dir)}
         cfg = json.loads((run_dir / "config.json").read_text())
         figures["settings"][entry.id] = {"protocol": cfg["protocol"], "env": cfg["env"]}
+    if suite.ap:
+        figures["ap"] = ap_figures(suite, out, progress)
     if suite.probes or suite.detector_probes:
         if progress:
             print("[bench] speed probes", flush=True)

@@ -1,7 +1,9 @@
 """Benchmark suites (``benchmarks/suites/<name>.json``): what to measure and the regression rules.
 
 A suite lists quality entries (a protocol run with a detector: SR, and SCR for clutter),
-optional AP entries, and speed probes with their allowed slow-down relative to the reference.
+AP entries (a detector scored with ``eval-ap`` on the test frames of the dataset preset
+``ap_dataset``, generated once into the cache), and speed probes with their allowed
+slow-down relative to the reference.
 """
 
 from __future__ import annotations
@@ -26,6 +28,13 @@ class QualityEntry:
 
 
 @dataclass(frozen=True)
+class APEntry:
+    id: str
+    detector: str                 # a registered name or NAME@WEIGHTS (not privileged)
+    detector_kwargs: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
 class Suite:
     name: str
     description: str = ""
@@ -35,7 +44,8 @@ class Suite:
     alpha: float = 0.05           # significance level of a quality regression
     speed_tolerance: float = 0.5  # a probe fails when its ratio exceeds reference ratio x (1 + tolerance)
     workers: int = 2
-    ap: tuple[dict, ...] = ()
+    ap: tuple[APEntry, ...] = ()
+    ap_dataset: str = "ci"        # dataset preset (sbgrasp.data.presets) the AP entries are scored on
 
     @classmethod
     def from_dict(cls, d: dict) -> "Suite":
@@ -44,7 +54,8 @@ class Suite:
             return cls(name=d["name"], description=d.get("description", ""), quality=q,
                        probes=tuple(d.get("probes", [])), detector_probes=tuple(d.get("detector_probes", [])),
                        alpha=float(d.get("alpha", 0.05)), speed_tolerance=float(d.get("speed_tolerance", 0.5)),
-                       workers=int(d.get("workers", 2)), ap=tuple(d.get("ap", [])))
+                       workers=int(d.get("workers", 2)), ap=tuple(APEntry(**e) for e in d.get("ap", [])),
+                       ap_dataset=str(d.get("ap_dataset", "ci")))
         except (KeyError, TypeError) as exc:
             raise SuiteError(f"malformed suite: {exc}") from exc
 

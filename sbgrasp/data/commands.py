@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+from sbgrasp.data.presets import PRESETS
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("data", help="synthetic GraspNet-style dataset: generate, SBL histogram")
@@ -16,10 +18,11 @@ def register(subparsers) -> None:
             "Generate a dataset: per-object grasp labels (cached by content hash), clutter scenes "
             "rendered from several views (clean + noisy depth, segmentation, poses), scene collision "
             "labels and the clean clouds for Noisy-clean Mix. Re-running the same command resumes: "
-            "finished scenes are skipped. Presets: tiny (tests, < 1 min), default (shipped models, "
+            "finished scenes are skipped. Presets: tiny (tests, < 1 min), "
+            "ci (the benchmark suite's AP test set, test scenes only), default (whole library, "
             "< 1 h on 2 cores), paper (GraspNet-1Billion scale)."),
     )
-    g.add_argument("--config", default="default", choices=("tiny", "default", "paper"), help="preset")
+    g.add_argument("--config", default="default", choices=PRESETS, help="preset")
     g.add_argument("--out", required=True, help="output folder")
     g.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)),
                    help="processes for labelling and scenes (default: min(2, cores))")

@@ -74,6 +74,7 @@ class DatasetConfig:
     """Everything that defines a generated dataset (saved in the manifest, hashed for resume).
 
     objects_per_split: max objects taken per object split (None = all; the first by name);
+    object_names: {object split: [names]} to use instead (unknown names are refused);
     scale_classes: restrict the objects (None = all); scenes: number of scenes per dataset
     split; views: frames per scene (train, test); objects_per_scene: (min, max) objects
     dropped per scene (capped by the pool); image_scale: of the 1280x720 D435 intrinsics;
@@ -102,6 +103,7 @@ class DatasetConfig:
     table_margin_m: float = 0.10
     scene_collisions: bool = True
     gripper: GripperGeometry = field(default_factory=GripperGeometry)
+    object_names: dict | None = None
 
     def __post_init__(self):
         for k in self.scenes:
@@ -122,6 +124,10 @@ class DatasetConfig:
         d["views"] = list(self.views)
         d["objects_per_scene"] = list(self.objects_per_scene)
         d["scale_classes"] = list(self.scale_classes) if self.scale_classes is not None else None
+        if self.object_names is None:
+            d.pop("object_names")  # absent, so datasets made before the field keep their hash
+        else:
+            d["object_names"] = {k: list(v) for k, v in self.object_names.items()}
         return d
 
     def hash(self) -> str:
@@ -146,6 +152,13 @@ def select_objects(catalogue, config: DatasetConfig) -> dict[str, list]:
     out = {}
     for split in ("seen", "similar", "novel"):
         infos = catalogue.select(scale_classes=config.scale_classes, splits=split)
+        if config.object_names and split in config.object_names:
+            by_name = {o.name: o for o in infos}
+            missing = [n for n in config.object_names[split] if n not in by_name]
+            if missing:
+                raise ValueError(f"dataset {config.name!r}: no {split!r} objects named {missing} in the library")
+            out[split] = [by_name[n] for n in config.object_names[split]]
+            continue
         n = config.objects_per_split.get(split)
         out[split] = infos if n is None else infos[: int(n)]
     return out

@@ -6,6 +6,11 @@
 * ``default`` -- the whole object library, 256 labelled points per object, 40 training
   scenes x 8 views and 8 test scenes x 4 views per split (seen / similar / novel),
   640x360 frames, ``d435`` noise. Budget: under an hour on 2 cores (labels under 30 min).
+* ``ci`` -- the regression suite's AP test set (``benchmarks/suites/ci.json``): 4 seen
+  objects of the shipped weights' training library (2 small, 1 medium, 1 large), 2 similar
+  (dice_v1, mug_v1) and 2 novel (apple, key), no training scenes, 4 / 2 / 2 test scenes x 2 views, 128 labelled points per
+  object (the shipped dataset's labels), 640x360 frames, ``d435`` noise. About 2 minutes on
+  2 cores from nothing, seconds with the label cache.
 * ``paper`` -- GraspNet-1Billion's scale: 100 training scenes and 30 test scenes per
   split, 256 views each, 512 points per object, 1280x720 frames (days on 2 cores).
 """
@@ -15,7 +20,7 @@ from __future__ import annotations
 from sbgrasp.data.annotate import AnnotationConfig
 from sbgrasp.data.generate import DatasetConfig, ViewConfig
 
-PRESETS = ("tiny", "default", "paper")
+PRESETS = ("tiny", "ci", "default", "paper")
 
 
 def preset(name: str) -> DatasetConfig:
@@ -29,6 +34,15 @@ def preset(name: str) -> DatasetConfig:
             scenes={"train": 1, "test_seen": 1, "test_similar": 1, "test_novel": 1},
             views=(2, 2), objects_per_scene=(5, 5), settle_max_s=1.5,
             image_scale=0.25, camera=ViewConfig(),
+        )
+    if name == "ci":
+        return DatasetConfig(
+            name="ci", seed=2023,
+            annotation=AnnotationConfig(num_points=128, candidate_points=4000),
+            object_names={"seen": ["banana", "baseball", "dice", "large_marker"],
+                          "similar": ["dice_v1", "mug_v1"], "novel": ["apple", "key"]},
+            scenes={"train": 0, "test_seen": 4, "test_similar": 2, "test_novel": 2},
+            views=(1, 2), objects_per_scene=(4, 6), settle_max_s=1.5, image_scale=0.5,
         )
     if name == "default":
         return DatasetConfig(

@@ -84,12 +84,25 @@ class CheckedDetector:
 
 
 def load_detector(spec: str, **kwargs) -> CheckedDetector:
-    """A detector from a registered name, ``module:callable`` or ``npy:DIR``.
+    """A detector from a registered name, ``NAME@WEIGHTS``, ``module:callable`` or ``npy:DIR``.
+
+    ``NAME@WEIGHTS`` loads a learned detector (``baseline``, ``full``, ``full+fs``, ``full+obs``)
+    from another checkpoint, e.g. ``full@runs/train/full/final.pt``.
 
     ``module:callable`` names a detector class (built with ``kwargs``), a detector
     object (with ``detect``), or a plain function ``inp -> (N, 17) array``.
     """
     _builtin()
+    if "@" in spec and not spec.startswith("npy:"):
+        # NAME@WEIGHTS: a learned detector (baseline, full, full+fs, ...) with other weights
+        name, _, weights = spec.partition("@")
+        if name not in _FACTORIES:
+            raise ValueError(f"unknown detector {name!r} in {spec!r}; known: {', '.join(available_detectors())}")
+        if not Path(weights).is_file():
+            raise FileNotFoundError(f"detector {spec!r}: no weights file {weights}")
+        det = _FACTORIES[name](weights=weights, **kwargs)
+        det.name = spec
+        return CheckedDetector(det, spec)
     if spec.startswith("npy:"):
         return CheckedDetector(NpyDetector(spec[4:]), spec)
     if spec in _FACTORIES:

@@ -312,7 +312,8 @@ def evaluate(grasps_dir: str | Path, data_dir: str | Path, split: str | None = N
     """Evaluate ``grasps_dir`` on the test frames of ``data_dir`` (split seen / similar / novel, or all).
 
     Returns a report dict: ``standard`` (AP, AP_0.8, AP_0.4, per-mu), ``scale`` (AP_S, AP_M,
-    AP_L, their mean) per split and overall, plus counts and the settings.
+    AP_L, their mean) per split and overall, ``per_frame`` (each frame's AP and AP_S/M/L),
+    plus counts and the settings.
     """
     from sbgrasp.data.layout import DatasetDir
 
@@ -325,6 +326,7 @@ def evaluate(grasps_dir: str | Path, data_dir: str | Path, split: str | None = N
     all_std, all_scale = [], {c: [] for c in SCALE_NAMES}
     missing = 0
     n_grasps = 0
+    per_frame: list[dict] = []
     for sp in splits:
         sids = scenes if scenes is not None else ds.scenes(sp)
         std, sc = [], {c: [] for c in SCALE_NAMES}
@@ -349,11 +351,14 @@ def evaluate(grasps_dir: str | Path, data_dir: str | Path, split: str | None = N
             info = ds.scene_info(sid)
             table = table_points(frame.T_world_cam, _table_centre(info), config.table_size_m, config.table_grid_m)
             std.append(evaluate_frame(grasps, objs, table, config).precision)
+            rec = {"split": sp, "scene_id": sid, "frame": int(f), "AP": 100.0 * float(std[-1].mean())}
             if scale_config is not None:
                 b0, b1 = scale_config.bins_m
                 for c, rng in zip(SCALE_NAMES, ((-np.inf, b0), (b0, b1), (b1, np.inf))):
                     sc[c].append(evaluate_frame(grasps, objs, table, config, per_object=scale_config.per_object,
                                                 top_k=scale_config.top_k, width_range=rng).precision)
+                    rec[f"AP_{c}"] = 100.0 * float(sc[c][-1].mean())
+            per_frame.append(rec)
         entry = {"standard": summarize(std, config.mu_list), "scenes": len(sids)}
         all_std += std
         if scale_config is not None:
@@ -364,6 +369,7 @@ def evaluate(grasps_dir: str | Path, data_dir: str | Path, split: str | None = N
     report["overall"] = {"standard": summarize(all_std, config.mu_list)}
     if scale_config is not None:
         report["overall"]["scale"] = _scale_summary(all_scale, config.mu_list)
+    report["per_frame"] = per_frame  # AP (and AP_S/M/L) of each frame: the unit paired tests work on
     report["missing_grasp_files"] = missing
     report["meshes_changed"] = _changed_meshes(ds)
     report["num_grasps"] = n_grasps

@@ -18,7 +18,12 @@ def register(subparsers) -> None:
             ">= 0.07 m; top 20, 5 per object); the two are never averaged together."),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--grasps", required=True, help="folder of <scene_id>/<frame:04d>.npy grasp files")
+    p.add_argument("--grasps", required=True, help="folder of <scene_id>/<frame:04d>.npy grasp files "
+                   "(with --detector: where the detector's files are written; existing ones are kept)")
+    p.add_argument("--detector", default=None,
+                   help="first run this detector (a registered name or NAME@WEIGHTS, e.g. "
+                        "full@runs/train/full/final.pt) on the test frames and write its grasp files")
+    p.add_argument("--threads", type=int, default=None, help="torch threads for --detector")
     p.add_argument("--data", required=True, help="dataset folder (sbgrasp data generate --out)")
     p.add_argument("--split", choices=("seen", "similar", "novel"), default=None,
                    help="test split to score (default: all three)")
@@ -32,6 +37,19 @@ def register(subparsers) -> None:
 def _run(args) -> int:
     from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate, format_report, save_report
 
+    if args.detector:
+        from sbgrasp.detectors.registry import load_detector
+        from sbgrasp.evaluation.predict import predict_dataset
+
+        if args.threads:
+            import torch
+
+            torch.set_num_threads(args.threads)
+        splits = (args.split,) if args.split else ("seen", "similar", "novel")
+        rec = predict_dataset(load_detector(args.detector), args.data, args.grasps, splits=splits, progress=True)
+        spf = rec["seconds_per_frame"]
+        print(f"{rec['detector']}: {rec['frames']} frames"
+              + (f", {spf:.2f} s per frame" if spf is not None else ""))
     report = evaluate(args.grasps, args.data, split=args.split, config=APConfig(),
                       scale_config=None if args.no_scale else ScaleAPConfig(), progress=True, strict=args.strict)
     if args.out:
