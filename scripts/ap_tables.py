@@ -2,14 +2,16 @@
 """Table 1 / Table 2 analogues: AP of several detectors on a dataset's test splits.
 
     python scripts/ap_tables.py OUT --data DATA --model LABEL=SPEC [--model LABEL=SPEC ...]
-                                [--note LABEL=TEXT ...] [--threads N]
+                                [--note LABEL=TEXT ...] [--pair A,B ...] [--threads N]
 
 SPEC is anything ``sbgrasp eval-ap --detector`` takes (``baseline``, ``full+obs``,
 ``full@runs/train/full_noSBL/final.pt``, ...). For each model: ``OUT/LABEL/grasps/`` (the
 grasp files, resumable) and ``OUT/LABEL/report.json`` (the ``eval-ap`` report; a model whose
 report exists is not run again). Then ``OUT/tables.md``: Table 1 (AP_S / AP_M / AP_L and their
 mean per split: top 20, 5 per object) and Table 2 (AP, AP_0.8, AP_0.4 per split: top 50, 10 per
-object), plus ``OUT/tables.json`` with the same numbers and seconds per frame.
+object), plus ``OUT/tables.json`` with the same numbers and seconds per frame. ``--pair A,B``
+adds B - A for AP / AP_S / AP_M / AP_L over all test frames, paired frame by frame, with a
+two-sided sign-flip permutation p-value (the regression check's test).
 """
 
 from __future__ import annotations
@@ -71,12 +73,32 @@ def tables(rows: list[tuple[str, dict]], notes: dict[str, str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def pair_rows(reports: dict, pairs: list[str]) -> list[str]:
+    from sbgrasp.bench.check import sign_flip_p
+
+    lines = ["", "## Paired differences (all test frames, B - A; two-sided sign-flip p)", "",
+             "| B vs A | AP | AP_S | AP_M | AP_L |", "|---|---|---|---|---|"]
+    for pair in pairs:
+        a, b = pair.split(",")
+        fa = {(f["scene_id"], f["frame"]): f for f in reports[a]["per_frame"]}
+        fb = {(f["scene_id"], f["frame"]): f for f in reports[b]["per_frame"]}
+        keys = sorted(set(fa) & set(fb))
+        cells = []
+        for fig in ("AP", "AP_S", "AP_M", "AP_L"):
+            d = [fb[k][fig] - fa[k][fig] for k in keys]
+            p = min(1.0, 2 * min(sign_flip_p(d), sign_flip_p([-x for x in d])))
+            cells.append(f"{sum(d) / len(d):+.1f} (p {p:.3f})")
+        lines.append(f"| {b} vs {a} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out")
     ap.add_argument("--data", required=True)
     ap.add_argument("--model", action="append", required=True, help="LABEL=SPEC")
     ap.add_argument("--note", action="append", default=[], help="LABEL=TEXT (e.g. the training schedule)")
+    ap.add_argument("--pair", action="append", default=[], help="A,B: paired difference B - A")
     ap.add_argument("--threads", type=int, default=None)
     a = ap.parse_args(argv)
     if a.threads:
@@ -97,6 +119,8 @@ def main(argv=None) -> int:
         rows.append((label, rep))
         print(f"{label}: done ({rep.get('wall_s', 0):.0f} s)", file=sys.stderr)
     text = tables(rows, notes)
+    if a.pair:
+        text += "\n".join(pair_rows(dict(rows), a.pair)) + "\n"
     (out / "tables.md").write_text(text)
     (out / "tables.json").write_text(json.dumps({
         label: {"detector": rep.get("detector"), "splits": rep["splits"], "overall": rep["overall"],
