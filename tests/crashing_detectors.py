@@ -46,6 +46,14 @@ def empty_detector(inp):
     return np.zeros((0, 17))
 
 
+def shifted(grasps, axis: int, metres: float):
+    """Grasp rows moved ``metres`` along their own rotation column ``axis`` (0 approach, 1 closing)."""
+    g = np.array(grasps, dtype=np.float64, copy=True)
+    if len(g):
+        g[:, 13:16] += metres * g[:, 4:13].reshape(-1, 3, 3)[:, :, axis]
+    return g
+
+
 class ShiftedOracle(OracleDetector):
     """A deliberately degraded detector: the oracle's grasps pulled back 2 cm along the approach, so
     the fingertips stop 2 cm short (above a small part instead of around it)."""
@@ -53,11 +61,7 @@ class ShiftedOracle(OracleDetector):
     name = "shifted_oracle"
 
     def detect(self, inp):
-        g = super().detect(inp).copy()
-        if len(g):
-            closing = g[:, 4:13].reshape(-1, 3, 3)[:, :, 1]
-            g[:, 13:16] += 0.02 * closing
-        return g
+        return shifted(super().detect(inp), axis=0, metres=-0.02)
 
 
 class ShiftedAntipodal(AntipodalDetector):
@@ -68,8 +72,4 @@ class ShiftedAntipodal(AntipodalDetector):
     name = "shifted_antipodal"
 
     def detect(self, inp):
-        g = super().detect(inp).copy()
-        if len(g):
-            closing = g[:, 4:13].reshape(-1, 3, 3)[:, :, 1]
-            g[:, 13:16] += 0.02 * closing
-        return g
+        return shifted(super().detect(inp), axis=1, metres=0.02)
