@@ -19,12 +19,12 @@ def world():
 
 @pytest.fixture(scope="session")
 def shipped_catalogue():
-    """The shipped object library only (no user imports); skips when it has not been built."""
+    """The shipped object library only (no user imports); it is committed, so an empty one fails."""
     from sbgrasp.assets.catalogue import load_catalogue
 
     cat = load_catalogue(include_user=False)
     if len(cat) == 0:
-        pytest.skip("the object library is not built (run `sbgrasp assets build`)")
+        pytest.fail("the shipped object library is empty (rebuild it with `python scripts/build_assets.py`)")
     return cat
 
 

@@ -219,13 +219,13 @@ def test_sbl_histogram(tiny, tmp_path):
 
 @pytest.mark.slow
 def test_cli_tiny_on_the_shipped_library(tmp_path, monkeypatch):
-    """`sbgrasp data generate --config tiny` on the real object library (skipped until it is built)."""
+    """`sbgrasp data generate --config tiny` on the real (committed) object library."""
     from sbgrasp.assets.catalogue import load_catalogue
     from sbgrasp.cli import main
 
     cat = load_catalogue()
-    if not cat.select(splits="novel", scale_classes=("GSS", "GDS")):
-        pytest.skip("object library not built")
+    assert cat.select(splits="novel", scale_classes=("GSS", "GDS")), \
+        "no novel GSS/GDS objects in the library (rebuild it with `python scripts/build_assets.py`)"
     monkeypatch.setenv("SBGRASP_CACHE", str(tmp_path / "cache"))
     t0 = time.perf_counter()
     assert main(["data", "generate", "--config", "tiny", "--out", str(tmp_path / "tiny"), "--no-progress"]) == 0

@@ -169,8 +169,8 @@ def test_shipped_weights(name, observation):
     from sbgrasp.detectors.learned import weights_path
 
     need = ["baseline" if name == "baseline" else "full"] + (["seg"] if "+" in name else [])
-    if not all(weights_path(v).is_file() for v in need):
-        pytest.skip("shipped weights not built (scripts/train_shipped.sh)")
+    missing = [str(weights_path(v)) for v in need if not weights_path(v).is_file()]
+    assert not missing, f"shipped weights missing: {missing} (rebuild with scripts/train_shipped.sh)"
     from sbgrasp.detectors.registry import load_detector
 
     det = load_detector(name)
