@@ -30,18 +30,16 @@ def _fmt(v) -> str:
 
 
 def run_model(label: str, spec: str, data: str, out: Path) -> dict:
-    from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate, save_report
-    from sbgrasp.evaluation.predict import predict_dataset
+    from sbgrasp.evaluation.ap import save_report
+    from sbgrasp.evaluation.predict import predict_and_evaluate
 
     d = out / label
     rpath = d / "report.json"
     if rpath.is_file():
         return json.loads(rpath.read_text())
     t0 = time.perf_counter()
-    rec = predict_dataset(spec, data, d / "grasps", splits=SPLITS, progress=True)
-    rep = evaluate(d / "grasps", data, config=APConfig(), scale_config=ScaleAPConfig(), progress=False)
+    rep = predict_and_evaluate(spec, data, d / "grasps", progress=True)
     rep["detector"] = spec
-    rep["predict"] = rec
     rep["wall_s"] = time.perf_counter() - t0
     d.mkdir(parents=True, exist_ok=True)
     save_report(rep, rpath)

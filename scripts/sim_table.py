@@ -24,10 +24,6 @@ def _pct(x) -> str:
     return "n/a" if x is None else f"{100 * x:.1f}"
 
 
-def _ci(ci) -> str:
-    return "" if not ci else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
-
-
 def run_detector(label: str, spec: str, out: Path, scenes: int, trials: int | None, workers: int) -> dict:
     from sbgrasp.trials.protocol import Protocol
     from sbgrasp.trials.runner import RunOptions, run_trials
@@ -53,7 +49,7 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=None, help="isolated: first N trials only")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args(argv)
-    from sbgrasp.trials.compare import compare_runs
+    from sbgrasp.trials.compare import _ci, _p, compare_runs
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -78,7 +74,7 @@ def main(argv=None) -> int:
             comparisons[f"{lb}_vs_{la}_{kind}"] = r
             for fig, t in r["tests"].items():
                 lines.append(f"| {lb} vs {la} ({kind}) | {fig} | {_pct(t['a'])} | {_pct(t['b'])} | "
-                             f"{100 * t['diff']:+.1f}{_ci(t['ci95'])} | {t['p']:.3f} | {t['test']} |")
+                             f"{100 * t['diff']:+.1f}{_ci(t['ci95'])} | {_p(t['p'])} | {t['test']} |")
     text = "\n".join(lines) + "\n"
     (out / "table3.md").write_text(text)
     (out / "table3.json").write_text(json.dumps({"summaries": summaries, "comparisons": comparisons,

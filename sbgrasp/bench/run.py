@@ -60,8 +60,7 @@ def ap_figures(suite: Suite, out: Path, progress: bool = True) -> dict:
     from sbgrasp.data.generate import generate_dataset
     from sbgrasp.data.presets import preset
     from sbgrasp.detectors.registry import load_detector
-    from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate
-    from sbgrasp.evaluation.predict import predict_dataset
+    from sbgrasp.evaluation.predict import predict_and_evaluate
 
     cfg = preset(suite.ap_dataset)
     data = out / "ap_data"
@@ -73,13 +72,12 @@ def ap_figures(suite: Suite, out: Path, progress: bool = True) -> dict:
         if progress:
             print(f"[bench] {entry.id}: AP of {entry.detector}", flush=True)
         gdir = out / "ap" / entry.id
-        rec = predict_dataset(load_detector(entry.detector, **entry.detector_kwargs), data, gdir, progress=progress)
-        rep = evaluate(gdir, data, config=APConfig(), scale_config=ScaleAPConfig())
+        rep = predict_and_evaluate(load_detector(entry.detector, **entry.detector_kwargs), data, gdir, progress)
         ov = rep["overall"]
         result[entry.id] = {
             "detector": entry.detector, "dataset": cfg.name, "dataset_hash": manifest["config_hash"],
             "AP": ov["standard"]["AP"], **{k: ov["scale"][k] for k in ("AP_S", "AP_M", "AP_L")},
-            "frames": len(rep["per_frame"]), "seconds_per_frame": rec["seconds_per_frame"],
+            "frames": len(rep["per_frame"]), "seconds_per_frame": rep["predict"]["seconds_per_frame"],
             "per_frame": rep["per_frame"],
         }
     return result

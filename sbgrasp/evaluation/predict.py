@@ -50,7 +50,7 @@ def predict_dataset(detector, data_dir: str | Path, out_dir: str | Path, splits=
     from sbgrasp.grasp import save_grasps
 
     det = load_detector(detector) if isinstance(detector, str) else detector
-    if getattr(det, "privileged", False) or getattr(getattr(det, "inner", None), "privileged", False):
+    if getattr(det, "privileged", False):
         raise ValueError(f"detector {det.name!r} needs privileged simulator state; a stored dataset has none")
     ds = DatasetDir(data_dir)
     out = Path(out_dir)
@@ -86,3 +86,14 @@ def predict_dataset(detector, data_dir: str | Path, out_dir: str | Path, splits=
         record["seconds_per_frame"] = json.loads(prev.read_text()).get("seconds_per_frame")
     prev.write_text(json.dumps(record, indent=1))
     return record
+
+
+def predict_and_evaluate(detector, data_dir: str | Path, grasps_dir: str | Path, progress: bool = False) -> dict:
+    """:func:`predict_dataset` on all three test splits, then the ``eval-ap`` report (standard and
+    scale AP) of the written files, with the prediction record under ``"predict"``."""
+    from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate
+
+    rec = predict_dataset(detector, data_dir, grasps_dir, progress=progress)
+    report = evaluate(grasps_dir, data_dir, config=APConfig(), scale_config=ScaleAPConfig())
+    report["predict"] = rec
+    return report
