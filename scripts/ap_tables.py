@@ -78,6 +78,9 @@ def pair_rows(reports: dict, pairs: list[str]) -> list[str]:
              "| B vs A | AP | AP_S | AP_M | AP_L |", "|---|---|---|---|---|"]
     for pair in pairs:
         a, b = pair.split(",")
+        if reports[a].get("data_dir") != reports[b].get("data_dir"):
+            raise SystemExit(f"--pair {pair}: the two reports were scored on different datasets "
+                             f"({reports[a].get('data_dir')} vs {reports[b].get('data_dir')})")
         fa = {(f["scene_id"], f["frame"]): f for f in reports[a]["per_frame"]}
         fb = {(f["scene_id"], f["frame"]): f for f in reports[b]["per_frame"]}
         keys = sorted(set(fa) & set(fb))
