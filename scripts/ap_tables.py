@@ -36,7 +36,11 @@ def run_model(label: str, spec: str, data: str, out: Path) -> dict:
     d = out / label
     rpath = d / "report.json"
     if rpath.is_file():
-        return json.loads(rpath.read_text())
+        rep = json.loads(rpath.read_text())
+        if rep.get("data_dir") != str(data) or rep.get("detector") != spec:
+            raise SystemExit(f"{rpath} holds {rep.get('detector')!r} on {rep.get('data_dir')}, not {spec!r} on "
+                             f"{data}: use another OUT or another label")
+        return rep
     t0 = time.perf_counter()
     rep = predict_and_evaluate(spec, data, d / "grasps", progress=True)
     rep["detector"] = spec
