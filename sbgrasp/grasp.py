@@ -10,6 +10,14 @@ A grasp row is 17 floats, in this order::
 The translation is the grasp point; the fingertips sit at x = depth in the
 grasp frame. Rotation columns are the gripper axes expressed in the frame the
 grasp is given in (camera or world).
+
+**Width** is one quantity everywhere: the jaw opening the gripper is commanded to before it
+closes (metres, 0..0.10). A labelled grasp's opening is its contact width (the distance
+the closing jaws travel to touch both contacts, from the grasp centre) plus
+``JAW_CLEARANCE_M`` on each side, capped at 0.10 (:func:`jaw_opening`). The labels are
+collision-checked at that opening, the learned models regress it, decoding reads it
+unscaled, the detectors' collision checks and the AP evaluator test it, and the cell opens
+to exactly it.
 """
 
 from __future__ import annotations
@@ -24,12 +32,21 @@ GRASP_HEIGHT_M = 0.02
 DEPTH_BINS_M = (0.01, 0.02, 0.03, 0.04)
 NUM_VIEWS = 300
 NUM_ANGLES = 12
+JAW_CLEARANCE_M = 0.005  # per side, between a jaw and its contact when the gripper is opened
 
 # column slices of the 17-float row
 SCORE, WIDTH, HEIGHT, DEPTH = 0, 1, 2, 3
 ROT = slice(4, 13)
 TRANS = slice(13, 16)
 OBJECT_ID = 16
+
+
+def jaw_opening(contact_width_m, clearance_m: float = JAW_CLEARANCE_M, max_width_m: float = MAX_WIDTH_M):
+    """The jaw opening (m) of grasps whose contact width is ``contact_width_m`` (numpy array or
+    scalar): contact width + 2 x clearance, capped at ``max_width_m``; 0 stays 0 (no contact)."""
+    w = np.asarray(contact_width_m, dtype=np.float64)
+    out = np.where(w > 0, np.minimum(w + 2.0 * clearance_m, max_width_m), 0.0)
+    return out if out.ndim else float(out)
 
 
 class GraspFormatError(ValueError):

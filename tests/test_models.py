@@ -193,7 +193,67 @@ def test_decode_filters_graspable_and_scores():
     assert len(g) == M // 2
     p = torch.softmax(torch.tensor([0.0, 5.0]), 0)[1].item()
     np.testing.assert_allclose(g[:, 0], p * 0.5, rtol=1e-5)
-    np.testing.assert_allclose(g[:, 1], 0.06, rtol=1e-6)  # 1.2 * 0.05
+    np.testing.assert_allclose(g[:, 1], 0.05, rtol=1e-6)  # the prediction is the opening: no scale
+    legacy = decode_predictions(out, width_scale=1.2)[0]  # checkpoints that regress contact widths
+    np.testing.assert_allclose(legacy[:, 1], 0.06, rtol=1e-6)
+    # fewer graspable seeds than min_seeds: topped up with the most probably graspable others
+    logits2 = torch.zeros(1, M, 2)
+    logits2[0, :, 1] = -5.0
+    logits2[0, :3, 1] = 5.0
+    logits2[0, 3:8, 1] = -0.5 + torch.arange(5.0) * 0.1  # below 0.5 probability, graded
+    out["graspable_logits"] = logits2
+    assert len(decode_predictions(out)[0]) == 3
+    assert len(decode_predictions(out, min_seeds=6)[0]) == 6
+    g6 = decode_predictions(out, min_seeds=6)[0]
+    kept = {tuple(np.round(t, 9)) for t in g6[:, 13:16]}
+    want = {tuple(np.round(t, 9)) for t in out["crop_xyz"][0, [0, 1, 2, 7, 6, 5]].double().numpy()}
+    assert kept == want
+
+
+def test_decode_reads_the_score_grid_and_per_depth_candidates():
+    from sbgrasp.nn.decode import best_per_seed, decode_candidates
+
+    m = tiny("baseline").eval()
+    pts, _ = scene(1, m.config.num_points)
+    with torch.no_grad():
+        out = m(pts)
+    M = m.config.num_seeds
+    out["graspable_logits"] = torch.tensor([0.0, 5.0]).expand(1, M, 2).clone()
+    out["grasp_tolerance"] = torch.full_like(out["grasp_tolerance"], 0.05)
+    score = torch.zeros_like(out["grasp_score"])  # (1, M, D, A)
+    score[..., 2, 7] = 2.0   # best cell: depth bin 2, angle 7
+    score[..., 0, 3] = 1.0   # depth 0's best angle: 3
+    out["grasp_score"] = score
+    logits = torch.zeros_like(out["grasp_angle_logits"])
+    logits[..., 5] = 9.0     # the angle head says 5 everywhere
+    out["grasp_angle_logits"] = logits
+    views = generate_views()
+    g = decode_predictions(out, read="grid")[0]
+    assert np.allclose(g[:, 3], 0.03)
+    R = g[:, 4:13].reshape(-1, 3, 3)
+    vi = out["top_view_inds"][0].numpy()
+    order = np.argsort(-g[:, 0], kind="stable")
+    from sbgrasp.grasp import rotation_from_approach
+    # every row's rotation is the top view rotated by angle 7 (grid) ...
+    expect = rotation_from_approach(-views[vi], np.full(M, 7 * np.pi / 12))
+    trans = out["crop_xyz"][0].double().numpy()
+    match = {tuple(np.round(t, 9)): i for i, t in enumerate(trans)}
+    idx = np.array([match[tuple(np.round(t, 9))] for t in g[:, 13:16]])
+    np.testing.assert_allclose(R, expect[idx], atol=1e-9)
+    # ... and angle 5 when read from the angle head
+    ga = decode_predictions(out, read="angle_head")[0]
+    idx = np.array([match[tuple(np.round(t, 9))] for t in ga[:, 13:16]])
+    np.testing.assert_allclose(ga[:, 4:13].reshape(-1, 3, 3), rotation_from_approach(-views[vi], np.full(M, 5 * np.pi / 12))[idx],
+                               atol=1e-9)
+    # per depth: D candidates per seed; the best per seed is the grid's choice
+    cand, seeds = decode_candidates(out, per_depth=True)[0]
+    assert len(cand) == 4 * M and np.array_equal(np.bincount(seeds), np.full(M, 4))
+    best = best_per_seed(cand, seeds)
+    assert len(best) == M and np.allclose(best[:, 3], 0.03)
+    # dropping the depth-2 rows leaves depth 0 (score 1.0 beats the zeros of depths 1 and 3)
+    keep = cand[:, 3] != 0.03
+    best = best_per_seed(cand[keep], seeds[keep])
+    assert len(best) == M and np.allclose(best[:, 3], 0.01)
 
 
 # ------------------------------------------------------------------ losses and SBL
@@ -256,6 +316,44 @@ def test_loss_zero_weight_behaviour():
     l1, _ = grasp_loss(out, lab, sbl_weights=np.ones(32))
     l2, _ = grasp_loss(out, lab, sbl_weights=None)
     assert float(l1.detach()) == pytest.approx(float(l2.detach()), rel=1e-6)
+    # SBL moves weight, it does not scale the loss: a constant weight of 3 changes nothing
+    l3, t3 = grasp_loss(out, lab, sbl_weights=np.full(32, 3.0))
+    assert float(l3.detach()) == pytest.approx(float(l2.detach()), rel=1e-5)
+
+
+def test_dense_score_loss_teaches_bad_cells_low_and_the_angle_set_loss_accepts_any_tie():
+    m, pts, lab = _train_batch()
+    out = m(pts, lab["grasp_points"], lab["grasp_points_valid"])
+    B, M, D, A = out["grasp_score"].shape
+    # labels: every grasp point has one good grasp at every view: angle 2 and 8 tie, depth 1
+    scores = torch.zeros_like(lab["grasp_scores"])
+    scores[..., 2, 1] = 2.0
+    scores[..., 8, 1] = 2.0
+    lab = dict(lab, grasp_scores=scores, objectness=torch.ones_like(lab["objectness"]))
+    fake = dict(out)
+    # a prediction that is right on the good cells and high everywhere else
+    high = torch.full((B, M, D, A), 2.0)
+    fake["grasp_score"] = high
+    _, dense = grasp_loss(fake, lab, score_loss="dense")
+    _, masked = grasp_loss(fake, lab, score_loss="masked")
+    assert float(masked["score"]) == pytest.approx(0.0, abs=1e-6)  # the masked loss never sees the bad cells
+    assert float(dense["score"]) > 1.0
+    exact = torch.zeros((B, M, D, A))
+    exact[..., 1, 2] = 2.0
+    exact[..., 1, 8] = 2.0
+    fake["grasp_score"] = exact
+    _, dense = grasp_loss(fake, lab, score_loss="dense")
+    assert float(dense["score"]) == pytest.approx(0.0, abs=1e-6) and float(dense["grid_hit"]) == 1.0
+    # angle logits that put all mass on angle 8 (the second of the tie): the set loss is ~0,
+    # the argmax loss (target = first argmax, 2) is large
+    logits = torch.full((B, M, D, A), -20.0)
+    logits[..., 8] = 20.0
+    fake["grasp_angle_logits"] = logits
+    _, s_set = grasp_loss(fake, lab, angle_loss="set")
+    _, s_arg = grasp_loss(fake, lab, angle_loss="argmax")
+    assert float(s_set["angle"]) < 1e-6 and float(s_arg["angle"]) > 10 and float(s_set["angle_hit"]) == 1.0
+    with pytest.raises(ValueError, match="score_loss"):
+        grasp_loss(fake, lab, score_loss="nope")
 
 
 def test_robust_graspable_label_counts_views():

@@ -59,8 +59,7 @@ def ap_figures(suite: Suite, out: Path, progress: bool = True) -> dict:
     """
     from sbgrasp.data.generate import generate_dataset
     from sbgrasp.data.presets import preset
-    from sbgrasp.detectors.registry import load_detector
-    from sbgrasp.evaluation.predict import predict_and_evaluate
+    from sbgrasp.evaluation.predict import load_for_evaluation, predict_and_evaluate
 
     cfg = preset(suite.ap_dataset)
     data = out / "ap_data"
@@ -72,7 +71,8 @@ def ap_figures(suite: Suite, out: Path, progress: bool = True) -> dict:
         if progress:
             print(f"[bench] {entry.id}: AP of {entry.detector}", flush=True)
         gdir = out / "ap" / entry.id
-        rep = predict_and_evaluate(load_detector(entry.detector, **entry.detector_kwargs), data, gdir, progress)
+        rep = predict_and_evaluate(load_for_evaluation(entry.detector, **entry.detector_kwargs), data, gdir,
+                                   progress)
         ov = rep["overall"]
         result[entry.id] = {
             "detector": entry.detector, "dataset": cfg.name, "dataset_hash": manifest["config_hash"],

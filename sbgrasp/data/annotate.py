@@ -53,7 +53,8 @@ from sbgrasp.evaluation.collision import GripperGeometry, mesh_collisions
 from sbgrasp.evaluation.force_closure import (
     LABEL_MU_GRID, MeshRaycaster, antipodal_min_mu, find_contacts, mu_code,
 )
-from sbgrasp.grasp import DEPTH_BINS_M, MAX_WIDTH_M, NUM_ANGLES, NUM_VIEWS, generate_views, rotation_from_approach
+from sbgrasp.grasp import (DEPTH_BINS_M, JAW_CLEARANCE_M, MAX_WIDTH_M, NUM_ANGLES, NUM_VIEWS, generate_views,
+                           rotation_from_approach)
 
 #: bump when the labelling algorithm changes (invalidates every cache entry)
 ANNOTATION_VERSION = "1"
@@ -80,7 +81,7 @@ class AnnotationConfig:
     depths_m: tuple = DEPTH_BINS_M
     max_width_m: float = MAX_WIDTH_M
     mu_grid: tuple = LABEL_MU_GRID
-    jaw_clearance_m: float = 0.005
+    jaw_clearance_m: float = JAW_CLEARANCE_M
     gripper: GripperGeometry = field(default_factory=GripperGeometry)
     tolerance: bool = True
     tolerance_max_m: float = 0.05

@@ -15,7 +15,8 @@ Each item is one frame (``GraspDataset[i]``), as a dict:
     the object's sampled points), at most ``grasp_points_per_object`` (seeded choice).
 ``grasp_mu`` / ``grasp_widths`` / ``grasp_tolerance`` lists of (P_k, V, A, D) float32
     minimal passing friction (0 = no grasp: no force closure, self-collision or **scene
-    collision** with the other objects / table), jaw width (m), tolerance (m). With
+    collision** with the other objects / table), jaw opening (m; contact width + clearance,
+    :func:`sbgrasp.grasp.jaw_opening`), tolerance (m). With
     ``label_frame="camera"`` (default) the (V, A) axes index the *camera-frame* template
     grasps -- view ``v`` of :func:`sbgrasp.grasp.generate_views`, angle ``a * pi / A``,
     rotation ``rotation_from_approach(-views[v], angle)`` in the augmented camera frame --
@@ -45,7 +46,7 @@ from sbgrasp.data.annotate import ObjectLabels, decode_mu, grasp_rotations
 from sbgrasp.data.histogram import best_widths, load_histogram, sample_weights
 from sbgrasp.data.layout import DatasetDir
 from sbgrasp.data.ncm import noisy_clean_mix
-from sbgrasp.grasp import generate_views, rotation_from_approach
+from sbgrasp.grasp import generate_views, jaw_opening, rotation_from_approach
 
 
 @dataclass(frozen=True)
@@ -98,8 +99,11 @@ class FrameLabelSource:
             lab = ObjectLabels.load(self.ds.object_label_path(name))
             cfg = lab.config
             code = np.where(lab.self_collision, np.uint8(0), lab.mu_code).astype(np.uint8)
-            self._obj[name] = {"points": lab.points.astype(np.float32), "code": code, "width": lab.width,
-                               "tol": lab.tolerance_mm, "grid": cfg.mu_grid, "shape": code.shape}
+            # the training width is the jaw opening (sbgrasp.grasp: one width definition)
+            opening = jaw_opening(lab.width.astype(np.float32), cfg.jaw_clearance_m, cfg.max_width_m)
+            self._obj[name] = {"points": lab.points.astype(np.float32), "code": code,
+                               "width": opening.astype(np.float16), "tol": lab.tolerance_mm,
+                               "grid": cfg.mu_grid, "shape": code.shape}
         return self._obj[name]
 
     def points(self, name: str) -> np.ndarray:
@@ -117,7 +121,10 @@ class FrameLabelSource:
         return self._coll[key]
 
     def labels(self, name: str, sid: str | None, idx: np.ndarray | None = None) -> dict:
-        """``{"mu", "width", "tolerance"}`` (n, V, A, D) float32 of points ``idx`` (all if None)."""
+        """``{"mu", "width", "tolerance"}`` (n, V, A, D) float32 of points ``idx`` (all if None).
+
+        ``width`` is the jaw opening (contact width + the labels' clearance on each side, the
+        width the labels were collision-checked at; :func:`sbgrasp.grasp.jaw_opening`)."""
         c = self._compact(name)
         sel = slice(None) if idx is None else np.asarray(idx, dtype=np.int64)
         code = c["code"][sel].copy()

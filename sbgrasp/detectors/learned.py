@@ -8,18 +8,32 @@ Registered names (``sbgrasp.detectors.registry``):
 - ``full+obs``  the full model with Object Balanced Sampling (needs the seg net).
 
 Keyword arguments (``load_detector(name, **kw)``): ``collision_detection=True`` (the
-model-free CD post-process; False switches it off), ``weights`` / ``seg_weights`` (paths;
-default the shipped ``sbgrasp/weights/{variant}_cpu.pt`` and ``seg_cpu.pt``),
-``threads`` (torch threads; default: leave torch's setting), ``seed`` (point sampling).
+table test and the model-free CD; False switches both off), ``weights`` / ``seg_weights``
+(paths; default the shipped ``sbgrasp/weights/{variant}_cpu.pt`` and ``seg_cpu.pt``),
+``threads`` (torch threads; default: leave torch's setting), ``seed`` (point sampling),
+``min_seeds`` (keep at least this many seeds, the most probably graspable, when fewer pass
+the graspable threshold; default 32), ``all_seeds`` (one grasp per seed, every seed: what
+the AP evaluation uses, ``sbgrasp.evaluation.predict``).
 
 Preprocessing (matches the training samples of :class:`sbgrasp.data.GraspDataset`): the
 depth cloud in the camera frame; the points inside the workspace box that lie more than
-``fg_height_m`` above the table (``workspace_min_m[2]``) are the foreground; the cloud is cut
-to the foreground's world-frame box +- 0.02 m (table points inside it included) and sampled
-to the preset's N points (with replacement if fewer). Inference uses
-``fuse_for_inference`` (grasp and seg nets) and runs the operation heads only on graspable
-seeds. CD runs on the full cut cloud. ``last_timing`` holds the seconds of the last call split into
-``preprocess`` / ``network`` / ``decode`` / ``cd``.
+``fg_height_m`` above the table (``workspace_min_m[2]``) are the foreground; the network's
+input is the cloud cut to the foreground's world-frame box +- 0.02 m (table points inside
+it included), sampled to the preset's N points (with replacement if fewer).
+
+Grasps: per kept seed one candidate per depth bin (``nn.decode``); then
+
+1. the **table test**: a candidate whose fingers or palm (the box gripper of the labels,
+   opened to the grasp's width) reach below the table plane ``z = workspace_min_m[2]``
+   (world frame) is dropped -- the same test the labels' scene collisions apply;
+2. the **model-free CD** on the *uncut* workspace cloud (every point in the workspace box,
+   so neighbours and fingers beyond the input crop are seen) without the table points
+   (those within ``table_band_m`` of the plane, which step 1 handles exactly: noisy table
+   points would otherwise reject grasps whose fingertips pass just above it);
+3. per seed the best surviving candidate, sorted by score.
+
+``last_timing`` holds the seconds of the last call split into ``preprocess`` /
+``network`` / ``decode`` / ``cd``; ``last_counts`` the candidate counts after each step.
 """
 
 from __future__ import annotations
@@ -34,6 +48,8 @@ from sbgrasp.detectors.registry import register_detector
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 MARGIN_M = 0.02
+TABLE_BAND_M = 0.004  # points this close to the table plane are the table (d435 noise ~1 mm at 0.6 m)
+DEFAULT_MIN_SEEDS = 32
 
 _MODEL_CACHE: dict = {}
 
@@ -57,12 +73,8 @@ def _load(path, variant: str):
     return _MODEL_CACHE[key]
 
 
-def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg_height_m: float = 0.01,
-               margin_m: float = MARGIN_M) -> tuple[np.ndarray, np.ndarray]:
-    """``(sampled (num_points, 3), scene (n, 3))`` camera-frame clouds of an observation (see module doc)."""
-    cam = inp.point_cloud("camera")
-    if len(cam) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3))
+def _workspace_masks(inp: DetectorInput, cam: np.ndarray, fg_height_m: float, margin_m: float):
+    """World-frame cloud, in-workspace mask and the network-input (cut) mask of a camera cloud."""
     T = np.asarray(inp.T_world_cam, dtype=np.float64)
     world = cam @ T[:3, :3].T + T[:3, 3]
     lo = np.asarray(inp.workspace_min_m, dtype=np.float64)
@@ -76,11 +88,46 @@ def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg
         keep = np.all((world >= blo) & (world <= bhi), axis=1) & in_ws  # never past the workspace box
     else:
         keep = in_ws & (world[:, 2] >= lo[2] - margin_m)
+    return world, in_ws & (world[:, 2] >= lo[2] - margin_m), keep
+
+
+def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg_height_m: float = 0.01,
+               margin_m: float = MARGIN_M) -> tuple[np.ndarray, np.ndarray]:
+    """``(sampled (num_points, 3), cut (n, 3))`` camera-frame clouds of an observation: the
+    network input and the cloud it was drawn from (see the module doc)."""
+    cam = inp.point_cloud("camera")
+    if len(cam) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    _, _, keep = _workspace_masks(inp, cam, fg_height_m, margin_m)
     scene = cam[keep]
     if len(scene) == 0:
         return scene, scene
     idx = rng.choice(len(scene), num_points, replace=len(scene) < num_points)
     return scene[idx], scene
+
+
+def collision_cloud(inp: DetectorInput, table_band_m: float = TABLE_BAND_M) -> np.ndarray:
+    """Camera-frame points of the whole workspace box, less the table band (for the model-free CD)."""
+    cam = inp.point_cloud("camera")
+    if len(cam) == 0:
+        return cam
+    world, in_ws, _ = _workspace_masks(inp, cam, 0.01, MARGIN_M)
+    above = world[:, 2] > float(inp.workspace_min_m[2]) + table_band_m
+    return cam[in_ws & above]
+
+
+def table_collisions(grasps: np.ndarray, inp: DetectorInput) -> np.ndarray:
+    """(n,) bool: the box gripper of each camera-frame grasp reaches below the table plane."""
+    from sbgrasp.evaluation.collision import plane_collisions
+    from sbgrasp.grasp import DEPTH, ROT, TRANS, WIDTH
+
+    g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17)
+    if len(g) == 0:
+        return np.zeros(0, dtype=bool)
+    T = np.asarray(inp.T_world_cam, dtype=np.float64)
+    R = T[:3, :3][None] @ g[:, ROT].reshape(-1, 3, 3)
+    t = g[:, TRANS] @ T[:3, :3].T + T[:3, 3]
+    return plane_collisions(R, t, g[:, WIDTH], g[:, DEPTH], (0.0, 0.0, 1.0), float(inp.workspace_min_m[2]))
 
 
 class LearnedDetector:
@@ -90,7 +137,7 @@ class LearnedDetector:
 
     def __init__(self, variant: str = "full", strategy: str = "plain", collision_detection: bool = True,
                  weights=None, seg_weights=None, threads: int | None = None, seed: int = 0, name: str | None = None,
-                 collision_config=None):
+                 collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -107,38 +154,56 @@ class LearnedDetector:
         if strategy != "plain":
             self.seg_model, self.seg_meta = _load(seg_weights or weights_path("seg", self.config.preset), "seg")
         self.seed = int(seed)
+        self.min_seeds = int(min_seeds)
+        self.all_seeds = bool(all_seeds)
+        self.last_counts: dict[str, int] = {}
         self.name = name or (variant if strategy == "plain" else f"{variant}+{strategy}")
         self.last_timing: dict[str, float] = {}
 
     def detect(self, inp: DetectorInput) -> np.ndarray:
         import torch
 
-        from sbgrasp.grasp import sort_by_score
-        from sbgrasp.nn.decode import decode_predictions
+        from sbgrasp.grasp import WIDTH, sort_by_score
+        from sbgrasp.nn.decode import best_per_seed, decode_candidates, decode_options
         from sbgrasp.nn.sampling import predict_with_sampling
 
         t0 = time.perf_counter()
         rng = np.random.default_rng([self.seed, max(0, int(inp.trial)), max(0, int(inp.attempt))])
-        pts, scene = preprocess(inp, self.config.num_points, rng)
+        pts, _ = preprocess(inp, self.config.num_points, rng)
         t1 = time.perf_counter()
         if len(pts) == 0:
             self.last_timing = {"preprocess": t1 - t0, "network": 0.0, "decode": 0.0, "cd": 0.0}
+            self.last_counts = {"seeds": 0, "candidates": 0, "table_ok": 0, "cd_ok": 0, "grasps": 0}
             return np.zeros((0, 17))
         x = torch.from_numpy(pts.astype(np.float32)).unsqueeze(0)
+        graspable_only = not self.all_seeds
         with torch.no_grad():
-            pred = predict_with_sampling(self.model, x, self.strategy, seg_model=self.seg_model, graspable_only=True)
+            pred = predict_with_sampling(self.model, x, self.strategy, seg_model=self.seg_model,
+                                         graspable_only=graspable_only, min_seeds=self.min_seeds)
         t2 = time.perf_counter()
         # float64 rows, widths clipped in float64 (a float32 0.1 reads 0.1000000015)
-        grasps = np.asarray(decode_predictions(pred, graspable_only=True)[0], dtype=np.float64)
-        grasps[:, 1] = np.clip(grasps[:, 1], 0.0, 0.1)
+        grasps, seeds = decode_candidates(pred, graspable_only=graspable_only, min_seeds=self.min_seeds,
+                                          per_depth=True, **decode_options(self.config))[0]
+        grasps[:, WIDTH] = np.clip(grasps[:, WIDTH], 0.0, 0.1)
         self.last_strategy_used = int(pred["strategy_used"][0])
+        counts = {"seeds": int(len(np.unique(seeds))), "candidates": int(len(grasps))}
         t3 = time.perf_counter()
         if self.collision_detection and len(grasps):
-            from sbgrasp.nn.collision import filter_collisions
+            from sbgrasp.nn.collision import ModelFreeCollisionDetector
 
-            grasps = filter_collisions(grasps, scene, self.collision_config)
+            ok = ~table_collisions(grasps, inp)
+            counts["table_ok"] = int(ok.sum())
+            grasps, seeds = grasps[ok], seeds[ok]
+            if len(grasps):
+                collide, empty = ModelFreeCollisionDetector(collision_cloud(inp), self.collision_config).detect(grasps)
+                ok = ~collide & ~empty
+                grasps, seeds = grasps[ok], seeds[ok]
+            counts["cd_ok"] = int(len(grasps))
+        grasps = best_per_seed(grasps, seeds)
+        counts["grasps"] = int(len(grasps))
         t4 = time.perf_counter()
         self.last_timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2, "cd": t4 - t3}
+        self.last_counts = counts
         return sort_by_score(np.asarray(grasps, dtype=np.float64).reshape(-1, 17))
 
 
@@ -148,6 +213,8 @@ def _factory(variant: str, strategy: str):
 
     return make
 
+
+LEARNED_DETECTORS = ("baseline", "full", "full+fs", "full+obs")
 
 register_detector("baseline", _factory("baseline", "plain"))
 register_detector("full", _factory("full", "plain"))

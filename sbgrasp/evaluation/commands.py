@@ -38,15 +38,14 @@ def _run(args) -> int:
     from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate, format_report, save_report
 
     if args.detector:
-        from sbgrasp.detectors.registry import load_detector
-        from sbgrasp.evaluation.predict import predict_dataset
+        from sbgrasp.evaluation.predict import load_for_evaluation, predict_dataset
 
         if args.threads:
             import torch
 
             torch.set_num_threads(args.threads)
         splits = (args.split,) if args.split else ("seen", "similar", "novel")
-        rec = predict_dataset(load_detector(args.detector), args.data, args.grasps, splits=splits, progress=True)
+        rec = predict_dataset(load_for_evaluation(args.detector), args.data, args.grasps, splits=splits, progress=True)
         spf = rec["seconds_per_frame"]
         print(f"{rec['detector']}: {rec['frames']} frames"
               + (f", {spf:.2f} s per frame" if spf is not None else ""))

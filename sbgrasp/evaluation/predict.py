@@ -39,17 +39,29 @@ def frame_input(ds, sid: str, f: int, trial: int = 0):
                          workspace_min_m=lo, workspace_max_m=hi, trial=trial, attempt=int(f))
 
 
+def load_for_evaluation(spec: str, **kwargs):
+    """:func:`sbgrasp.detectors.load_detector` for AP evaluation: a learned detector (``baseline``,
+    ``full``, ``full+fs``, ``full+obs``, also as ``NAME@WEIGHTS``) emits one grasp per seed over
+    every seed (``all_seeds=True``), as graspnet-baseline's evaluation does; the trial runner
+    keeps its own top-k of the default output."""
+    from sbgrasp.detectors.learned import LEARNED_DETECTORS
+    from sbgrasp.detectors.registry import load_detector
+
+    if spec.partition("@")[0] in LEARNED_DETECTORS:
+        kwargs.setdefault("all_seeds", True)
+    return load_detector(spec, **kwargs)
+
+
 def predict_dataset(detector, data_dir: str | Path, out_dir: str | Path, splits=("seen", "similar", "novel"),
                     progress: bool = False, max_frames: int | None = None) -> dict:
     """Write ``detector``'s grasps for every test frame of ``splits``; returns the run record.
 
-    ``detector``: a spec for :func:`sbgrasp.detectors.load_detector` or a loaded detector.
+    ``detector``: a spec for :func:`load_for_evaluation` or a loaded detector.
     """
     from sbgrasp.data.layout import DatasetDir
-    from sbgrasp.detectors.registry import load_detector
     from sbgrasp.grasp import save_grasps
 
-    det = load_detector(detector) if isinstance(detector, str) else detector
+    det = load_for_evaluation(detector) if isinstance(detector, str) else detector
     if getattr(det, "privileged", False):
         raise ValueError(f"detector {det.name!r} needs privileged simulator state; a stored dataset has none")
     ds = DatasetDir(data_dir)

@@ -129,6 +129,9 @@ def grasp_loss(
     graspable_min_views: int = 10,
     graspable_score_thresh: float = 0.1,
     operation_score_thresh: float = 0.1,
+    score_loss: str = "dense",
+    angle_loss: str = "set",
+    angle_set_ratio: float = 0.8,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Total loss and its terms for a ``GraspNetModel`` training forward (called with grasp_points).
 
@@ -138,15 +141,32 @@ def grasp_loss(
       views have a best (angle x depth) score > ``graspable_score_thresh``; CE unweighted,
       mean over all seeds.
     - view: MSE over the V view scores of seeds on objects, weighted per seed by SBL
-      (width of the seed's best grasp over V x A x D); mean over those seeds x V.
-    - operation, at the predicted top view: per (seed, depth) the target angle is the argmax
-      score over A; terms masked to seeds on objects whose target score > ``operation_score_thresh``,
-      weighted per (seed, depth) by SBL (width at the target), summed and divided by the
-      mask count (so W enlarges the gradients, as in the paper).
+      (width of the seed's best grasp over V x A x D); normalised by the weighted seed count.
+    - operation, at the predicted top view. A *positive* (seed, depth) is on an object with a
+      target score (best over A) > ``operation_score_thresh``; a positive seed has one at
+      some depth.
+
+      * score (``score_loss="dense"``, default): Huber over every (depth, angle) of every
+        positive seed, zeros included, so the score grid learns to rank bad depths and
+        angles low and decoding can read (angle, depth) from it (``"masked"``: only the
+        target angle of positive (seed, depth) pairs, graspnet-baseline's original loss).
+      * angle (``angle_loss="set"``, default): many angles are often equally good (a
+        sphere, the two sides of a box), so the target is the *set* of angles whose score
+        is at least ``angle_set_ratio`` x the best, and the loss is ``-log sum_{a in set} p(a)``
+        (any of them is right); ``"argmax"``: single-label cross-entropy at the first argmax.
+      * width and tolerance: Huber at the target (argmax) angle of positive (seed, depth).
+
+      Each term is weighted by SBL (per (seed, depth), the width at the target) and divided
+      by the sum of its weights (the reference's normalisation: SBL moves weight between
+      samples, it does not scale the loss).
 
     ``sbl_weights`` (T,) from ``sbl_weights_from_counts``, or None for no weighting
     (the baseline). Returns ``(total, terms)``; ``terms`` are detached scalars plus counts.
     """
+    if score_loss not in ("dense", "masked"):
+        raise ValueError(f"score_loss must be 'dense' or 'masked', got {score_loss!r}")
+    if angle_loss not in ("set", "argmax"):
+        raise ValueError(f"angle_loss must be 'set' or 'argmax', got {angle_loss!r}")
     _check_labels(labels)
     if "seed_grasp_inds" not in pred:
         raise KeyError("grasp_loss needs a training forward: call the model with grasp_points "
@@ -178,10 +198,9 @@ def grasp_loss(
         w_seed = sbl_weight_lookup(bw_p[bidx, gi], pos_p[bidx, gi] & gvalid, sbl_weights)
     else:
         w_seed = torch.ones(B, M, device=dev)
-    vmask = obj.float()
+    vw = obj.float() * w_seed
     mse = (pred["view_scores"].float() - view_label) ** 2
-    n_view = vmask.sum() * view_label.shape[-1]
-    l_view = (mse * (vmask * w_seed).unsqueeze(-1)).sum() / (n_view + 1e-6)
+    l_view = (mse.mean(-1) * vw).sum() / (vw.sum() + 1e-6)
 
     # operation labels at the predicted top view
     tv = pred["top_view_inds"]
@@ -197,16 +216,31 @@ def grasp_loss(
     w_op = sbl_weight_lookup(target_width, target_score > 0, sbl_weights) if sbl_weights is not None \
         else torch.ones_like(target_width)
     wm = omask * w_op
-    n_op = omask.sum() + 1e-6
+    n_op = wm.sum() + 1e-6
 
-    p_score = torch.gather(pred["grasp_score"].float(), -1, ta).squeeze(-1)
     p_width = torch.gather(pred["grasp_width"].float(), -1, ta).squeeze(-1)
     p_tol = torch.gather(pred["grasp_tolerance"].float(), -1, ta).squeeze(-1)
     logits = pred["grasp_angle_logits"].float()
     A = logits.shape[-1]
-    l_score = (F.huber_loss(p_score, target_score, reduction="none", delta=1.0) * wm).sum() / n_op
-    l_angle = (F.cross_entropy(logits.reshape(-1, A), target_angle.reshape(-1), reduction="none")
-               .view_as(wm) * wm).sum() / n_op
+    if score_loss == "dense":
+        seed_pos = omask.amax(dim=-1, keepdim=True)  # (B, M, 1): every depth of a positive seed
+        # SBL weight of the seed: the weight of its best depth's target
+        w_seed_op = (w_op * omask).amax(dim=-1, keepdim=True) if sbl_weights is not None \
+            else torch.ones_like(seed_pos)
+        ws = (seed_pos * w_seed_op).expand_as(target_score).unsqueeze(-1)  # (B, M, D, 1)
+        hub = F.huber_loss(pred["grasp_score"].float(), s_tv, reduction="none", delta=1.0)  # (B, M, D, A)
+        l_score = (hub * ws).sum() / (ws.sum() * A + 1e-6)
+    else:
+        p_score = torch.gather(pred["grasp_score"].float(), -1, ta).squeeze(-1)
+        l_score = (F.huber_loss(p_score, target_score, reduction="none", delta=1.0) * wm).sum() / n_op
+    if angle_loss == "set":
+        in_set = (s_tv >= angle_set_ratio * target_score.unsqueeze(-1)) & (s_tv > 0)
+        in_set = in_set | F.one_hot(target_angle, A).bool()
+        logp = F.log_softmax(logits, dim=-1)
+        ce = -torch.logsumexp(logp.masked_fill(~in_set, float("-inf")), dim=-1)
+    else:
+        ce = F.cross_entropy(logits.reshape(-1, A), target_angle.reshape(-1), reduction="none").view_as(wm)
+    l_angle = (ce * wm).sum() / n_op
     l_width = (F.huber_loss(p_width / MAX_WIDTH_M, target_width / MAX_WIDTH_M, reduction="none", delta=1.0)
                * wm).sum() / n_op
     l_tol = (F.huber_loss(p_tol / MAX_TOLERANCE_M, target_tol / MAX_TOLERANCE_M, reduction="none", delta=1.0)
@@ -215,6 +249,13 @@ def grasp_loss(
     total = l_graspable + l_view + alpha * (l_score + l_angle + l_width + l_tol)
     with torch.no_grad():
         gl = pred["graspable_logits"].argmax(-1)
+        pos = omask > 0
+        pa = logits.argmax(-1)
+        hit_angle = torch.gather(s_tv, -1, pa.unsqueeze(-1)).squeeze(-1) > operation_score_thresh
+        # the grasp decoding would pick from the score grid: (depth, angle) of the best predicted score
+        ps = pred["grasp_score"].float().reshape(B, M, -1).argmax(-1)
+        grid_hit = torch.gather(s_tv.reshape(B, M, -1), -1, ps.unsqueeze(-1)).squeeze(-1) > operation_score_thresh
+        seed_any = pos.any(-1)
         terms = {
             "loss": total.detach(),
             "graspable": l_graspable.detach(), "view": l_view.detach(),
@@ -223,6 +264,10 @@ def grasp_loss(
             "graspable_acc": (gl == graspable.long()).float().mean(),
             "graspable_frac": graspable.float().mean(),
             "op_samples": omask.sum(),
+            # fraction of positive (seed, depth) whose predicted angle has a valid label there
+            "angle_hit": hit_angle[pos].float().mean() if pos.any() else torch.tensor(0.0),
+            # fraction of positive seeds whose best predicted (depth, angle) cell is a valid grasp
+            "grid_hit": grid_hit[seed_any].float().mean() if seed_any.any() else torch.tensor(0.0),
         }
     return total, terms
 

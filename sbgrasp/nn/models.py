@@ -78,6 +78,12 @@ class ModelConfig:
     graspable_min_views: int = 10
     graspable_score_thresh: float = 0.1
     operation_score_thresh: float = 0.1
+    score_loss: str = "dense"        # "dense" (every angle x depth of a positive seed) | "masked"
+    angle_loss: str = "set"          # "set" (any equally good angle) | "argmax" (single label)
+    # what the width head predicts: "opening" (the jaw opening the gripper executes, the one
+    # width definition of sbgrasp.grasp) or "contact" (legacy checkpoints: contact distance,
+    # decoded as 1.2 x prediction)
+    width_target: str = "opening"
     # training data
     ncm: bool = True
     # segmentation net (variant "seg")
@@ -98,6 +104,9 @@ class ModelConfig:
     def from_dict(cls, d: dict) -> "ModelConfig":
         """Inverse of ``to_dict``; lists become tuples; unknown keys raise ``ValueError``."""
         names = {f.name for f in dataclasses.fields(cls)}
+        d = dict(d)
+        if "width_target" not in d:  # written before the one-opening definition: the old behaviour
+            d.update(width_target="contact", score_loss="masked", angle_loss="argmax")
         unknown = set(d) - names
         if unknown:
             raise ValueError(f"unknown ModelConfig fields: {sorted(unknown)}")
@@ -267,12 +276,14 @@ class GraspNetModel(nn.Module):
         return self.encoder(points)
 
     def predict(self, points: torch.Tensor, seed_xyz: torch.Tensor, seed_features: torch.Tensor,
-                crop_xyz: torch.Tensor | None = None, graspable_only: bool = False) -> dict[str, torch.Tensor]:
+                crop_xyz: torch.Tensor | None = None, graspable_only: bool = False,
+                min_seeds: int = 0) -> dict[str, torch.Tensor]:
         """Heads at given seed positions / features (used by OBS / FS with interpolated features).
 
         ``graspable_only`` (inference, eval mode): crop and run the operation / tolerance heads
-        only for seeds whose graspable argmax is 1 (the ones decoding keeps); the outputs of
-        the other seeds are 0. Exact for decoding with ``graspable_only=True``, and much cheaper.
+        only for the seeds decoding keeps (graspable argmax 1, topped up to ``min_seeds`` by
+        graspable probability); the outputs of the other seeds are 0. Exact for decoding with
+        the same ``graspable_only`` / ``min_seeds``, and much cheaper.
         """
         graspable, views = self.approach(seed_features)
         inds, rot = top_view(views.detach(), self.approach.views)
@@ -280,8 +291,11 @@ class GraspNetModel(nn.Module):
         if graspable_only:
             if self.training:
                 raise ValueError("graspable_only is for inference (eval mode): BN statistics would change")
-            score, angle, width, tol = self._heads_graspable_only(points, centers, rot, seed_features,
-                                                                  graspable.argmax(-1) == 1)
+            from sbgrasp.nn.decode import _kept_seeds
+
+            prob1 = torch.softmax(graspable.float(), dim=-1)[..., 1]
+            keep = torch.stack([_kept_seeds(prob1[b], True, min_seeds) for b in range(prob1.shape[0])])
+            score, angle, width, tol = self._heads_graspable_only(points, centers, rot, seed_features, keep)
         else:
             crop = self.grouping(points, centers, rot, seed_features)
             score, angle, width = self.operation(crop)
@@ -318,7 +332,8 @@ class GraspNetModel(nn.Module):
         return outs
 
     def forward(self, points: torch.Tensor, grasp_points: torch.Tensor | None = None,
-                grasp_points_valid: torch.Tensor | None = None, graspable_only: bool = False) -> dict[str, torch.Tensor]:
+                grasp_points_valid: torch.Tensor | None = None, graspable_only: bool = False,
+                min_seeds: int = 0) -> dict[str, torch.Tensor]:
         enc = self.encode(points)
         seed_xyz = enc["seed_xyz"]
         extra: dict[str, torch.Tensor] = {}
@@ -326,7 +341,8 @@ class GraspNetModel(nn.Module):
         if grasp_points is not None:
             gi, gvalid, crop_xyz = match_grasp_points(seed_xyz, grasp_points, grasp_points_valid)
             extra = {"seed_grasp_inds": gi, "seed_grasp_valid": gvalid}
-        out = self.predict(points, seed_xyz, enc["seed_features"], crop_xyz, graspable_only=graspable_only)
+        out = self.predict(points, seed_xyz, enc["seed_features"], crop_xyz, graspable_only=graspable_only,
+                           min_seeds=min_seeds)
         out["seed_inds"] = enc["seed_inds"]
         out.update(extra)
         return out

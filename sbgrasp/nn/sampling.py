@@ -67,7 +67,7 @@ def object_balanced_sample(points: torch.Tensor, instance: torch.Tensor, m: int)
 @torch.no_grad()
 def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", seg_model=None,
                           seg_labels: list[torch.Tensor] | None = None,
-                          graspable_only: bool = False) -> dict[str, torch.Tensor]:
+                          graspable_only: bool = False, min_seeds: int = 0) -> dict[str, torch.Tensor]:
     """Run ``model`` (a ``GraspNetModel``) on ``points (B, N, 3)`` with the given seed strategy.
 
     ``seg_model`` (a ``SegNet``) is needed for fs / obs unless ``seg_labels`` (per-frame
@@ -106,7 +106,7 @@ def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", 
             seed_xyz = torch.where(keep, seed_xyz, new_xyz)
             seed_feats = torch.where(keep, seed_feats, new_feats)
             seed_inds = new_inds
-    out = model.predict(points, seed_xyz, seed_feats, graspable_only=graspable_only)
+    out = model.predict(points, seed_xyz, seed_feats, graspable_only=graspable_only, min_seeds=min_seeds)
     out["seed_inds"] = seed_inds
     out["strategy_used"] = used
     return out

@@ -38,7 +38,7 @@ class AttemptConfig:
     pregrasp_distance_m: float = 0.10
     approach_time_s: float = 0.4
     approach_waypoints: int = 5
-    open_margin_m: float = 0.02
+    open_margin_m: float = 0.0  # added to the grasp's width (the opening, sbgrasp.grasp) when opening
     close_max_time_s: float = 0.7
     hold_after_close_s: float = 0.25
     lift_height_m: float = 0.12

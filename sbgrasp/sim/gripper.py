@@ -27,7 +27,6 @@ class GripperConfig:
     open_speed_m_s: float = 0.2
     gear_max_force_n: float = 200.0
     gear_erp: float = 0.2
-    open_margin_m: float = 0.01
 
 
 class Gripper:

@@ -260,7 +260,8 @@ class Trainer:
                     loss, terms = grasp_loss(pred, labels, sbl_weights=sbl_w, alpha=mcfg.loss_alpha,
                                              graspable_min_views=mcfg.graspable_min_views,
                                              graspable_score_thresh=mcfg.graspable_score_thresh,
-                                             operation_score_thresh=mcfg.operation_score_thresh)
+                                             operation_score_thresh=mcfg.operation_score_thresh,
+                                             score_loss=mcfg.score_loss, angle_loss=mcfg.angle_loss)
                 if not torch.isfinite(loss):
                     raise FloatingPointError(f"non-finite loss at epoch {epoch} iteration {i}: {terms}")
                 opt.zero_grad(set_to_none=True)

@@ -1,0 +1,114 @@
+"""Overfit check: can a grasp model learn a handful of fixed training frames?
+
+A model that cannot fit a few frames it sees again and again has a defect (labels, targets,
+frames, loss), not a schedule problem. :func:`overfit` trains on ``frames`` fixed samples
+(no augmentation, the same points every iteration) and reports, in eval mode on those
+frames, how often the decoded choice is a labelled grasp:
+
+- ``graspable_acc``: graspable classification accuracy over all seeds;
+- ``view_hit``: positive seeds whose predicted top view has a valid grasp (any angle, depth);
+- ``angle_hit``: positive (seed, depth) pairs whose predicted angle class is valid there;
+- ``grid_hit``: positive seeds whose best predicted (depth, angle) cell is valid (what
+  :mod:`sbgrasp.nn.decode` emits with ``read="grid"``).
+
+Run: ``python -m sbgrasp.training.overfit DATA --model baseline --frames 2 --iters 300``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+
+@torch.no_grad()
+def hit_rates(model, pts: torch.Tensor, labels: dict, thresh: float = 0.1) -> dict:
+    """The check's figures (module doc) of ``model`` in eval mode on one batch."""
+    from sbgrasp.nn.losses import grasp_loss
+
+    was = model.training
+    model.eval()
+    pred = model(pts, labels["grasp_points"], labels["grasp_points_valid"])
+    cfg = model.config
+    _, terms = grasp_loss(pred, labels, score_loss=cfg.score_loss, angle_loss=cfg.angle_loss)
+    B, M = pred["seed_inds"].shape
+    gi, tv = pred["seed_grasp_inds"], pred["top_view_inds"]
+    bidx = torch.arange(B).unsqueeze(1).expand(B, M)
+    obj = torch.gather(labels["objectness"].long(), 1, pred["seed_inds"]) > 0
+    s_seed = labels["grasp_scores"][bidx, gi].float()  # (B, M, V, A, D)
+    pos_seed = obj & (s_seed.amax(dim=(-3, -2, -1)) > thresh) & pred["seed_grasp_valid"]
+    view_ok = s_seed[bidx, torch.arange(M).expand(B, M), tv].amax(dim=(-2, -1)) > thresh
+    model.train(was)
+    return {"graspable_acc": float(terms["graspable_acc"]), "view_hit": float(view_ok[pos_seed].float().mean()),
+            "angle_hit": float(terms["angle_hit"]), "grid_hit": float(terms["grid_hit"]),
+            "angle_ce": float(terms["angle"]), "loss": float(terms["loss"])}
+
+
+def overfit(data: str, model: str = "baseline", preset: str = "cpu", frames: int = 2, iters: int = 300,
+            lr: float = 3e-3, seed: int = 0, log_every: int = 50, **overrides) -> dict:
+    """Train ``model`` on the first ``frames`` training frames of ``data`` for ``iters`` steps
+    (one batch of all frames per step) and return the figures before and after (module doc)."""
+    from sbgrasp.data.dataset import GraspDataset, SampleConfig, collate_fn
+    from sbgrasp.nn.losses import grasp_loss
+    from sbgrasp.nn.models import build_model, make_config
+    from sbgrasp.training.trainer import _sbl_weights, batch_to_labels
+
+    torch.manual_seed(seed)
+    cfg = make_config(model, preset, **overrides)
+    ds = GraspDataset(data, "train", SampleConfig(num_points=cfg.num_points, ncm=False, augment=False, seed=seed))
+    ds.items = ds.items[:frames]
+    pts, labels = batch_to_labels(collate_fn([ds[i] for i in range(len(ds))]))
+    net = build_model(cfg)
+    sbl = _sbl_weights(data) if (cfg.variant == "full" and cfg.sbl) else None
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    before = hit_rates(net, pts, labels)
+    curve = []
+    t0 = time.time()
+    net.train()
+    for i in range(iters):
+        pred = net(pts, labels["grasp_points"], labels["grasp_points_valid"])
+        loss, terms = grasp_loss(pred, labels, sbl_weights=sbl, alpha=cfg.loss_alpha,
+                                 score_loss=cfg.score_loss, angle_loss=cfg.angle_loss)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if (i + 1) % log_every == 0 or i + 1 == iters:
+            rec = {"iter": i + 1, **{k: round(float(v), 4) for k, v in terms.items()}}
+            curve.append(rec)
+            print(json.dumps(rec), flush=True)
+    after = hit_rates(net, pts, labels)
+    return {"model": model, "preset": preset, "frames": frames, "iters": iters, "lr": lr,
+            "overrides": overrides, "before": before, "after": after, "curve": curve,
+            "wall_s": time.time() - t0}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("data")
+    ap.add_argument("--model", default="baseline", choices=("baseline", "full"))
+    ap.add_argument("--preset", default="cpu")
+    ap.add_argument("--frames", type=int, default=2)
+    ap.add_argument("--iters", type=int, default=300)
+    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--log-every", type=int, default=50)
+    ap.add_argument("--score-loss", default=None, choices=("dense", "masked"))
+    ap.add_argument("--angle-loss", default=None, choices=("set", "argmax"))
+    ap.add_argument("--out", default=None, help="write the result JSON here")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    ov = {k: v for k, v in (("score_loss", a.score_loss), ("angle_loss", a.angle_loss)) if v}
+    res = overfit(a.data, a.model, a.preset, a.frames, a.iters, a.lr, log_every=a.log_every, **ov)
+    print(json.dumps({k: res[k] for k in ("before", "after", "wall_s")}, indent=1))
+    if a.out:
+        from pathlib import Path
+
+        Path(a.out).write_text(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
