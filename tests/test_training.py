@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -130,3 +131,43 @@ def test_batch_to_labels_pads_and_scores():
     assert lab["grasp_points_valid"].tolist() == [[True] * 3, [False] * 3]
     assert lab["grasp_scores"][0, 0, 0, 0, 0] == pytest.approx(float(np.log(0.4 / 0.2)))
     assert lab["grasp_scores"][0, 1, 0, 0, 0] == 0.0 and lab["grasp_scores"][0, 2].abs().sum() == 0
+
+
+def test_compact_labels_give_the_same_loss_as_float_labels(tiny_data):
+    """The trainer's compact batches (uint8 codes, float16 widths) are the float labels, losslessly
+    up to float16 rounding of widths / tolerances."""
+    from sbgrasp.data.dataset import GraspDataset, SampleConfig, collate_fn
+    from sbgrasp.nn.losses import grasp_loss, sbl_weights_from_counts
+    from sbgrasp.nn.models import build_model, make_config
+    from sbgrasp.training.trainer import batch_to_labels
+
+    cfg = make_config("full", "tiny")
+    torch.manual_seed(0)
+    model = build_model(cfg).eval()
+    sbl = sbl_weights_from_counts(np.arange(1, 33))
+    out = {}
+    for compact in (False, True):
+        ds = GraspDataset(tiny_data, "train", SampleConfig(num_points=cfg.num_points, seed=3, compact_labels=compact))
+        pts, lab = batch_to_labels(collate_fn([ds[0], ds[1]]))
+        assert ("grasp_score_codes" in lab) == compact
+        with torch.no_grad():
+            pred = model(pts, lab["grasp_points"], lab["grasp_points_valid"])
+            out[compact] = grasp_loss(pred, lab, sbl_weights=sbl)[1]
+    assert float(out[False]["op_samples"]) > 0
+    for k in ("loss", "graspable", "view", "score", "angle", "width", "tolerance", "op_samples"):
+        assert float(out[True][k]) == pytest.approx(float(out[False][k]), rel=2e-3, abs=1e-5), k
+
+
+def test_model_overfits_two_frames(tiny_data):
+    """A model that cannot fit two frames it sees 300 times has a defect (labels, frames, loss),
+    not a schedule problem: after overfitting, eval-mode decoding must pick labelled grasps."""
+    from sbgrasp.training.overfit import overfit
+
+    r = overfit(str(tiny_data), "baseline", "tiny", frames=2, iters=300, lr=3e-3, seed=1, log_every=1000)
+    before, after = r["before"], r["after"]
+    assert before["view_hit"] < 0.5 and before["grid_hit"] < 0.2, before  # untrained: mostly wrong
+    assert after["graspable_acc"] > 0.95, after
+    assert after["view_hit"] >= 0.9, after   # the top view of (almost) every positive seed is valid
+    assert after["grid_hit"] >= 0.4, after   # the decoded (depth, angle) cell is a labelled grasp
+    assert r["curve"][-1]["grid_hit"] >= 0.6, r["curve"][-1]
+    assert after["loss"] < 0.5 * before["loss"], (before, after)

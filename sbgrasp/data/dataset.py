@@ -57,7 +57,10 @@ class SampleConfig:
     Noisy-clean Mix; augment: flip x (p = flip_p) and rotation about the camera x axis
     (uniform +-rotate_deg); grasp_points_per_object: cap (None = all visible);
     visible_thresh_m: grasp point visibility distance; label_frame: "camera" | "object";
-    clean_depth: sample from the clean render instead of the noisy one; seed.
+    clean_depth: sample from the clean render instead of the noisy one; seed;
+    compact_labels: return ``grasp_mu_code`` (uint8 codes of the label mu grid, 0 = no grasp)
+    with float16 widths / tolerances instead of float32 ``grasp_mu`` / widths / tolerances
+    (the same labels, 4x less memory to remap, copy and collate: what the trainer uses).
     """
 
     num_points: int = 20000
@@ -72,6 +75,7 @@ class SampleConfig:
     label_frame: str = "camera"
     clean_depth: bool = False
     seed: int = 0
+    compact_labels: bool = False
 
     def __post_init__(self):
         if self.label_frame not in ("camera", "object"):
@@ -119,6 +123,20 @@ class FrameLabelSource:
             while len(self._coll) > self._max_scenes * 10:
                 self._coll.popitem(last=False)
         return self._coll[key]
+
+    def codes(self, name: str, sid: str | None, idx: np.ndarray | None = None) -> dict:
+        """Compact labels of points ``idx``: ``{"code" uint8, "width" float16 (opening, m),
+        "tolerance" float16 (m)}``, each (n, V, A, D), scene collisions applied; ``"grid"`` the mu grid."""
+        c = self._compact(name)
+        sel = slice(None) if idx is None else np.asarray(idx, dtype=np.int64)
+        code = c["code"][sel].copy()
+        if sid is not None:
+            coll = self.scene_collision(sid, name)
+            if coll is not None:
+                code[coll[sel]] = 0
+        tol = (c["tol"][sel] * np.float16(1e-3)).astype(np.float16)
+        tol[code == 0] = 0
+        return {"code": code, "width": c["width"][sel], "tolerance": tol, "grid": c["grid"]}
 
     def labels(self, name: str, sid: str | None, idx: np.ndarray | None = None) -> dict:
         """``{"mu", "width", "tolerance"}`` (n, V, A, D) float32 of points ``idx`` (all if None).
@@ -327,23 +345,32 @@ class GraspDataset:
             cap = cfg.grasp_points_per_object
             if cap is not None and len(vis) > cap:
                 vis = np.sort(rng.choice(vis, cap, replace=False))
-            L = self.labels.labels(name, sid, vis)
-            mu, w, tol = L["mu"], L["width"], L["tolerance"]
+            if cfg.compact_labels:
+                L = self.labels.codes(name, sid, vis)
+                mu, w, tol = L["code"], L["width"], L["tolerance"]
+                grid = L["grid"]
+            else:
+                L = self.labels.labels(name, sid, vis)
+                mu, w, tol = L["mu"], L["width"], L["tolerance"]
             if cfg.label_frame == "camera" and len(vis):
                 V, Aa = mu.shape[1], mu.shape[2]
                 vi, ai = view_angle_remap(T_aug[:3, :3], V, Aa)
                 mu, w, tol = mu[:, vi, ai, :], w[:, vi, ai, :], tol[:, vi, ai, :]
-            bw = best_widths(mu, w)
+            bw = best_widths(mu, w)  # smallest positive code = smallest positive mu: same best grasp
             gpts.append((gp_cam[vis] @ A.T).astype(np.float32))
-            gmu.append(np.ascontiguousarray(mu, dtype=np.float32))
-            gw.append(np.ascontiguousarray(w, dtype=np.float32))
-            gtol.append(np.ascontiguousarray(tol, dtype=np.float32))
+            dt = np.float16 if cfg.compact_labels else np.float32
+            gmu.append(np.ascontiguousarray(mu, dtype=np.uint8 if cfg.compact_labels else np.float32))
+            gw.append(np.ascontiguousarray(w, dtype=dt))
+            gtol.append(np.ascontiguousarray(tol, dtype=dt))
             gbest.append(bw)
             if self.histogram is not None:
                 gsbl.append(sample_weights(bw, self.histogram))
         out["object_poses"] = np.asarray(poses, dtype=np.float32).reshape(-1, 3, 4)
-        out.update({"grasp_points": gpts, "grasp_mu": gmu, "grasp_widths": gw, "grasp_tolerance": gtol,
-                    "grasp_best_width": gbest})
+        out.update({"grasp_points": gpts, "grasp_mu_code" if cfg.compact_labels else "grasp_mu": gmu,
+                    "grasp_widths": gw, "grasp_tolerance": gtol, "grasp_best_width": gbest})
+        if cfg.compact_labels:
+            out["mu_grid"] = tuple(float(x) for x in sorted(self.labels._compact(frame.object_names[0])["grid"])) \
+                if frame.object_names else ()
         if self.histogram is not None:
             out["grasp_sbl_weight"] = gsbl
         return out
@@ -361,7 +388,7 @@ def collate_fn(batch: list[dict]) -> dict:
         vals = [b[key] for b in batch]
         if key in _STACK_KEYS:
             out[key] = torch.from_numpy(np.stack(vals))
-        elif key in ("grasp_points", "grasp_mu", "grasp_widths", "grasp_tolerance", "grasp_best_width",
+        elif key in ("grasp_points", "grasp_mu", "grasp_mu_code", "grasp_widths", "grasp_tolerance", "grasp_best_width",
                      "grasp_sbl_weight"):
             out[key] = [[torch.from_numpy(np.asarray(x)) for x in v] for v in vals]
         elif key == "object_poses":

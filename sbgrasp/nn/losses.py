@@ -22,6 +22,12 @@ key                         shape / dtype       meaning
 ``grasp_tolerance``         (B, P, V, A, D)     grasp tolerance, metres (0 .. 0.05)
 ``view_scores``             (B, P, V) float     optional; defaults to ``grasp_scores`` max over
                                                 (A, D), which is the method.md view label
+``grasp_score_codes`` +      (B, P, V, A, D)     the compact form instead of ``grasp_scores``:
+``score_lut``                 uint8 + (256,)      score = ``score_lut[code]``; then also
+                                                ``view_scores`` and ``best_widths`` /
+                                                ``best_positive`` (B, P) (width of each point's
+                                                best grasp; False = none), see
+                                                ``sbgrasp.training.trainer.batch_to_labels``
 ==========================  ==================  ===============================================
 
 Seeds take the labels of their nearest valid grasp point (the model does the matching when
@@ -46,7 +52,7 @@ SBL_BINS = 32
 SBL_MIN_WIDTH_M = 0.003
 SBL_MAX_WIDTH_M = 0.100
 
-LABEL_KEYS = ("objectness", "grasp_points", "grasp_scores", "grasp_widths", "grasp_tolerance")
+LABEL_KEYS = ("objectness", "grasp_points", "grasp_widths", "grasp_tolerance")
 
 
 # ----------------------------------------------------------------------------- SBL
@@ -116,8 +122,20 @@ def sbl_weight_lookup(widths: torch.Tensor, positive: torch.Tensor, weights: tor
 
 def _check_labels(labels: dict) -> None:
     missing = [k for k in LABEL_KEYS if k not in labels]
+    if "grasp_scores" not in labels and not {"grasp_score_codes", "score_lut"} <= set(labels):
+        missing.append("grasp_scores (or grasp_score_codes + score_lut)")
     if missing:
-        raise KeyError(f"labels lack {missing}; expected {LABEL_KEYS} (see sbgrasp.nn.losses)")
+        raise KeyError(f"labels lack {missing}; expected {LABEL_KEYS} and grasp_scores (see sbgrasp.nn.losses)")
+
+
+def _score_gather(labels: dict, dev):
+    """``fn(index tuple) -> float32 scores`` over the (B, P, V, A, D) score labels, float or compact."""
+    if "grasp_score_codes" in labels:
+        codes = labels["grasp_score_codes"].to(dev)
+        lut = labels["score_lut"].to(dev).float()
+        return lambda *idx: lut[codes[idx].long()]
+    s = labels["grasp_scores"].to(dev)
+    return lambda *idx: s[idx].float()
 
 
 def grasp_loss(
@@ -177,7 +195,7 @@ def grasp_loss(
     obj = torch.gather(labels["objectness"].to(dev).long(), 1, seed_inds) > 0  # (B, M)
     gi = pred["seed_grasp_inds"]
     gvalid = pred.get("seed_grasp_valid", torch.ones_like(gi, dtype=torch.bool))
-    scores_p = labels["grasp_scores"].to(dev)
+    scores_at = _score_gather(labels, dev)
     widths_p = labels["grasp_widths"].to(dev)
     tol_p = labels["grasp_tolerance"].to(dev)
     bidx = torch.arange(B, device=dev).unsqueeze(1).expand(B, M)
@@ -186,7 +204,7 @@ def grasp_loss(
     if "view_scores" in labels:
         view_p = labels["view_scores"].to(dev).float()
     else:
-        view_p = scores_p.amax(dim=(-2, -1)).float()  # (B, P, V)
+        view_p = labels["grasp_scores"].to(dev).amax(dim=(-2, -1)).float()  # (B, P, V)
     view_label = view_p[bidx, gi] * gvalid.unsqueeze(-1)  # (B, M, V)
     n_good_views = (view_label > graspable_score_thresh).sum(-1)
     graspable = obj & (n_good_views > graspable_min_views)
@@ -194,7 +212,10 @@ def grasp_loss(
     l_graspable = F.cross_entropy(pred["graspable_logits"].reshape(B * M, 2).float(), graspable.reshape(-1).long())
 
     if sbl_weights is not None:
-        bw_p, pos_p = best_grasp_widths(scores_p.float(), widths_p.float())  # (B, P)
+        if "best_widths" in labels:
+            bw_p, pos_p = labels["best_widths"].to(dev).float(), labels["best_positive"].to(dev)
+        else:
+            bw_p, pos_p = best_grasp_widths(labels["grasp_scores"].to(dev).float(), widths_p.float())  # (B, P)
         w_seed = sbl_weight_lookup(bw_p[bidx, gi], pos_p[bidx, gi] & gvalid, sbl_weights)
     else:
         w_seed = torch.ones(B, M, device=dev)
@@ -204,7 +225,7 @@ def grasp_loss(
 
     # operation labels at the predicted top view
     tv = pred["top_view_inds"]
-    s_tv = scores_p[bidx, gi, tv].float() * gvalid[..., None, None]  # (B, M, A, D)
+    s_tv = scores_at(bidx, gi, tv) * gvalid[..., None, None]  # (B, M, A, D)
     w_tv = widths_p[bidx, gi, tv].float()
     t_tv = tol_p[bidx, gi, tv].float()
     s_tv, w_tv, t_tv = (x.transpose(-1, -2) for x in (s_tv, w_tv, t_tv))  # (B, M, D, A)

@@ -38,19 +38,40 @@ def hit_rates(model, pts: torch.Tensor, labels: dict, thresh: float = 0.1) -> di
     gi, tv = pred["seed_grasp_inds"], pred["top_view_inds"]
     bidx = torch.arange(B).unsqueeze(1).expand(B, M)
     obj = torch.gather(labels["objectness"].long(), 1, pred["seed_inds"]) > 0
-    s_seed = labels["grasp_scores"][bidx, gi].float()  # (B, M, V, A, D)
-    pos_seed = obj & (s_seed.amax(dim=(-3, -2, -1)) > thresh) & pred["seed_grasp_valid"]
-    view_ok = s_seed[bidx, torch.arange(M).expand(B, M), tv].amax(dim=(-2, -1)) > thresh
+    vs = labels["view_scores"] if "view_scores" in labels else labels["grasp_scores"].amax(dim=(-2, -1))
+    v_seed = vs[bidx, gi].float()  # (B, M, V): best score of each view
+    pos_seed = obj & (v_seed.amax(-1) > thresh) & pred["seed_grasp_valid"]
+    view_ok = torch.gather(v_seed, -1, tv.unsqueeze(-1)).squeeze(-1) > thresh
     model.train(was)
     return {"graspable_acc": float(terms["graspable_acc"]), "view_hit": float(view_ok[pos_seed].float().mean()),
             "angle_hit": float(terms["angle_hit"]), "grid_hit": float(terms["grid_hit"]),
             "angle_ce": float(terms["angle"]), "loss": float(terms["loss"])}
 
 
+@torch.no_grad()
+def recalibrate_batchnorm(model, pts: torch.Tensor, labels: dict, passes: int = 2) -> None:
+    """Recompute every BatchNorm's running statistics for the current weights (cumulative mean
+    over ``passes`` training-mode forwards of the batch), so eval mode sees the statistics of the
+    model being evaluated rather than of the weights of the last few steps."""
+    bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    saved = [m.momentum for m in bns]
+    for m in bns:
+        m.reset_running_stats()
+        m.momentum = None
+    was = model.training
+    model.train()
+    for _ in range(passes):
+        model(pts, labels["grasp_points"], labels["grasp_points_valid"])
+    for m, mo in zip(bns, saved):
+        m.momentum = mo
+    model.train(was)
+
+
 def overfit(data: str, model: str = "baseline", preset: str = "cpu", frames: int = 2, iters: int = 300,
             lr: float = 3e-3, seed: int = 0, log_every: int = 50, **overrides) -> dict:
     """Train ``model`` on the first ``frames`` training frames of ``data`` for ``iters`` steps
-    (one batch of all frames per step) and return the figures before and after (module doc)."""
+    (one batch of all frames per step, Adam + OneCycle to ``lr``) and return the figures
+    before and after (module doc)."""
     from sbgrasp.data.dataset import GraspDataset, SampleConfig, collate_fn
     from sbgrasp.nn.losses import grasp_loss
     from sbgrasp.nn.models import build_model, make_config
@@ -58,12 +79,14 @@ def overfit(data: str, model: str = "baseline", preset: str = "cpu", frames: int
 
     torch.manual_seed(seed)
     cfg = make_config(model, preset, **overrides)
-    ds = GraspDataset(data, "train", SampleConfig(num_points=cfg.num_points, ncm=False, augment=False, seed=seed))
+    ds = GraspDataset(data, "train", SampleConfig(num_points=cfg.num_points, ncm=False, augment=False, seed=seed,
+                                                       compact_labels=True))
     ds.items = ds.items[:frames]
     pts, labels = batch_to_labels(collate_fn([ds[i] for i in range(len(ds))]))
     net = build_model(cfg)
     sbl = _sbl_weights(data) if (cfg.variant == "full" and cfg.sbl) else None
     opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(1, iters))  # as the trainer
     before = hit_rates(net, pts, labels)
     curve = []
     t0 = time.time()
@@ -75,10 +98,12 @@ def overfit(data: str, model: str = "baseline", preset: str = "cpu", frames: int
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        sched.step()
         if (i + 1) % log_every == 0 or i + 1 == iters:
             rec = {"iter": i + 1, **{k: round(float(v), 4) for k, v in terms.items()}}
             curve.append(rec)
             print(json.dumps(rec), flush=True)
+    recalibrate_batchnorm(net, pts, labels)
     after = hit_rates(net, pts, labels)
     return {"model": model, "preset": preset, "frames": frames, "iters": iters, "lr": lr,
             "overrides": overrides, "before": before, "after": after, "curve": curve,

@@ -6,7 +6,8 @@
   ``num_points`` and its ``ncm`` switch (Noisy-clean Mix for ``full``); the SBL weights come
   from the dataset's ``sbl_histogram.json`` (counted on first use if missing).
 - Every epoch writes ``OUT/last.pt`` atomically (model + optimizer + scheduler + epoch), so
-  ``--resume`` continues after the last finished epoch; the final model (no optimizer) goes
+  ``--resume`` continues after the last finished epoch (``keep_epochs``: also
+  ``OUT/epoch_NNN.pt``, the model after epoch NNN, for validation curves); the final model (no optimizer) goes
   to ``OUT/final.pt`` with ``OUT/final.json`` (training config, preset, dataset manifest
   hash, epochs, final losses, wall time).
 - ``OUT/losses.jsonl``: one JSON line per iteration (``"kind": "iter"``) and per epoch
@@ -60,6 +61,7 @@ class TrainConfig:
     threads: int = 1
     progress: bool = True
     stop_after: int | None = None  # stop this invocation after that many epochs (tests: a simulated interruption)
+    keep_epochs: bool = False     # also keep every epoch's model as OUT/epoch_NNN.pt (validation curves)
     overrides: dict = field(default_factory=dict)  # extra ModelConfig overrides
 
     def to_dict(self) -> dict:
@@ -112,26 +114,33 @@ def batch_to_labels(batch: dict) -> tuple[torch.Tensor, dict]:
 
     Per frame, the grasp points of all objects are concatenated and padded to the batch's
     largest count (``grasp_points_valid`` False on padding); score labels are
-    ``ln(u_max / mu)`` with ``u_max`` the largest mu of the batch.
+    ``ln(u_max / mu)`` with ``u_max`` the largest mu of the batch. A compact batch
+    (``grasp_mu_code``, ``SampleConfig.compact_labels``) stays compact: uint8
+    ``grasp_score_codes`` with the lookup table ``score_lut`` (code -> score), float16
+    widths / tolerances, and the per-point ``view_scores`` / ``best_widths`` precomputed,
+    so the loss decodes only what it gathers. Both forms give the same loss.
     """
     from sbgrasp.data.dataset import mu_to_score
 
+    compact = "grasp_mu_code" in batch
+    mu_key = "grasp_mu_code" if compact else "grasp_mu"
     pts = batch["point_clouds"].float()
     B = pts.shape[0]
     per = []
     for b in range(B):
         gp = batch["grasp_points"][b]
         if len(gp):
-            per.append(tuple(torch.cat(batch[k][b]) for k in ("grasp_points", "grasp_mu", "grasp_widths",
+            per.append(tuple(torch.cat(batch[k][b]) for k in ("grasp_points", mu_key, "grasp_widths",
                                                                  "grasp_tolerance")))
         else:
             per.append(None)
     shape = next((p[1].shape[1:] for p in per if p is not None), (300, 12, 4))
     P = max(1, max((len(p[0]) for p in per if p is not None), default=1))
+    fdt = torch.float16 if compact else torch.float32
     gpts = torch.zeros(B, P, 3)
-    mu = torch.zeros(B, P, *shape)
-    wid = torch.zeros(B, P, *shape)
-    tol = torch.zeros(B, P, *shape)
+    mu = torch.zeros(B, P, *shape, dtype=torch.uint8 if compact else torch.float32)
+    wid = torch.zeros(B, P, *shape, dtype=fdt)
+    tol = torch.zeros(B, P, *shape, dtype=fdt)
     valid = torch.zeros(B, P, dtype=torch.bool)
     for b, p in enumerate(per):
         if p is None or len(p[0]) == 0:
@@ -139,14 +148,31 @@ def batch_to_labels(batch: dict) -> tuple[torch.Tensor, dict]:
         n = len(p[0])
         gpts[b, :n], mu[b, :n], wid[b, :n], tol[b, :n] = p
         valid[b, :n] = True
-    umax = mu.max() if bool((mu > 0).any()) else torch.tensor(1.0)
-    scores = mu_to_score(mu, umax)
     labels = {
         "objectness": batch["objectness_label"].long(),
         "instance": batch["cloud_labels"].long(),
         "grasp_points": gpts, "grasp_points_valid": valid,
-        "grasp_scores": scores, "grasp_widths": wid, "grasp_tolerance": tol,
+        "grasp_widths": wid, "grasp_tolerance": tol,
     }
+    if not compact:
+        umax = mu.max() if bool((mu > 0).any()) else torch.tensor(1.0)
+        labels["grasp_scores"] = mu_to_score(mu, umax)
+        return pts, labels
+    grid = torch.tensor([0.0, *next((g for g in batch["mu_grid"] if g), (1.0,))], dtype=torch.float64)
+    top = int(mu.max())
+    umax = grid[top] if top > 0 else torch.tensor(1.0, dtype=torch.float64)
+    lut = torch.zeros(len(grid), dtype=torch.float64)
+    lut[1:] = torch.log(umax / grid[1:])
+    # view label = best score over (A, D) = the score of the smallest positive code
+    key = torch.where(mu > 0, mu, torch.tensor(255, dtype=torch.uint8))
+    best_code = key.amin(dim=(-2, -1))  # (B, P, V)
+    lut256 = torch.zeros(256, dtype=torch.float32)
+    lut256[: len(lut)] = lut.float()
+    flat = key.reshape(B, P, -1)
+    j = flat.argmin(-1)  # first smallest positive code = the float path's first best score
+    bw = torch.gather(wid.reshape(B, P, -1), -1, j.unsqueeze(-1)).squeeze(-1).float()
+    labels.update({"grasp_score_codes": mu, "score_lut": lut256, "view_scores": lut256[best_code.long()],
+                   "best_widths": bw, "best_positive": torch.gather(flat, -1, j.unsqueeze(-1)).squeeze(-1) < 255})
     return pts, labels
 
 
@@ -166,7 +192,7 @@ class Trainer:
 
         sc = SampleConfig(num_points=mcfg.num_points, ncm=bool(mcfg.ncm and mcfg.variant == "full"),
                           grasp_points_per_object=self.tc.grasp_points_per_object, seed=self.tc.seed,
-                          augment=self.tc.augment)
+                          augment=self.tc.augment, compact_labels=True)
         ds = GraspDataset(self.tc.data, "train", sc)
         if len(ds) == 0:
             raise ValueError(f"dataset {self.tc.data} has no training frames")
@@ -291,6 +317,9 @@ class Trainer:
             save_checkpoint(self.out / LAST, model, dataset_manifest_hash=mhash,
                             extra=self._extra(epoch, history, wall_before, sc, steps),
                             optimizer_state=opt.state_dict(), scheduler_state=sched.state_dict())
+            if tc.keep_epochs:
+                save_checkpoint(self.out / f"epoch_{epoch + 1:03d}.pt", model, dataset_manifest_hash=mhash,
+                                extra=self._extra(epoch, history, wall_before, sc, steps))
         log_f.close()
         return self._finish(model, mhash, history, wall_before, sc, steps)
 
