@@ -190,3 +190,89 @@ def test_name_at_weights_spec_loads_other_checkpoints(tiny_weights, observation,
         load_detector(f"full@{tmp_path / 'missing.pt'}")
     with pytest.raises(ValueError, match="unknown detector"):
         load_detector(f"fancy@{tiny_weights['full']}")
+
+
+def test_table_test_rejects_grasps_whose_fingers_go_below_the_table(observation):
+    """Top-down grasps over the table: fingertips above the plane pass, below it fail, and a
+    wide grasp tilted sideways fails when its lower finger reaches the table."""
+    from sbgrasp.detectors.learned import table_collisions
+    from sbgrasp.grasp import rotation_from_approach
+
+    inp = _inp(observation)
+    T = np.asarray(inp.T_world_cam)
+    z_table = float(inp.workspace_min_m[2])
+    centre = np.array([0.5, 0.0, 0.0])
+
+    def row(height, width, depth=0.02, tilt=0.0, angle=0.0):
+        a_world = np.array([np.sin(tilt), 0.0, -np.cos(tilt)])  # approach downwards, tilted about y
+        R_world = rotation_from_approach(a_world[None], np.array([angle]))[0]
+        t_world = centre + np.array([0, 0, z_table + height])
+        g = np.zeros(17)
+        g[0], g[1], g[2], g[3] = 1.0, width, 0.02, depth
+        g[4:13] = (T[:3, :3].T @ R_world).reshape(-1)
+        g[13:16] = T[:3, :3].T @ (t_world - T[:3, 3])
+        return g
+
+    g = np.stack([row(0.03, 0.04), row(0.015, 0.04), row(0.025, 0.04), row(0.05, 0.1, tilt=1.2, angle=np.pi / 2),
+                  row(0.05, 0.1, tilt=1.2)])
+    hit = table_collisions(g, inp)
+    # fingertips at 0.03 - 0.02 = 0.01 above: ok; 0.015 - 0.02 < 0: hit; 0.025 - 0.02 = 5 mm: ok
+    assert hit.tolist()[:3] == [False, True, False]
+    # tilted 69 degrees, 0.10 wide, closing axis turned towards the vertical: the lower finger
+    # reaches below the table; the same grasp closing horizontally stays clear
+    assert hit[3] and not hit[4]
+
+
+def test_learned_detector_counts_and_one_grasp_per_seed(observation, tiny_weights):
+    inp = _inp(observation)
+    det = _detector("baseline", tiny_weights).inner
+    g = det.detect(inp)
+    c = det.last_counts
+    assert c["candidates"] == 4 * c["seeds"]          # one candidate per depth bin
+    assert c["candidates"] >= c["table_ok"] >= c["cd_ok"] >= c["grasps"] == len(g)
+    assert c["grasps"] <= c["seeds"]                  # at most one grasp per seed
+    pos = np.round(g[:, 13:16], 9)
+    assert len({tuple(p) for p in pos}) == len(g)     # seeds are distinct points
+    # the table test never lets a finger below the table plane
+    from sbgrasp.detectors.learned import table_collisions
+
+    assert not table_collisions(g, inp).any()
+    # all_seeds (AP evaluation): every seed gives a candidate set, so at least as many grasps
+    det_all = _detector("baseline", tiny_weights, all_seeds=True).inner
+    det_all.detect(inp)
+    assert det_all.last_counts["seeds"] == det_all.config.num_seeds >= c["seeds"]
+
+
+def test_min_seeds_tops_up_when_no_seed_is_graspable(observation, tmp_path):
+    """A model whose graspable head says 'no' everywhere still proposes grasps (best-k seeds)."""
+    from sbgrasp.nn.checkpoint import save_checkpoint
+    from sbgrasp.nn.models import build_model, make_config
+
+    torch.manual_seed(0)
+    m = build_model(make_config("baseline", "tiny"))
+    with torch.no_grad():
+        m.approach.net[-1].bias[:2] = torch.tensor([5.0, -5.0])  # nothing graspable
+    w = save_checkpoint(tmp_path / "b.pt", m, dataset_manifest_hash="test")
+    from sbgrasp.detectors.registry import load_detector
+
+    inp = _inp(observation)
+    none = load_detector("baseline", weights=w, min_seeds=0).inner
+    none.detect(inp)
+    assert none.last_counts["seeds"] == 0
+    some = load_detector("baseline", weights=w, min_seeds=8).inner
+    some.detect(inp)
+    assert some.last_counts["seeds"] == 8
+
+
+def test_collision_cloud_keeps_the_workspace_without_the_table(observation):
+    from sbgrasp.detectors.learned import TABLE_BAND_M, collision_cloud, preprocess
+
+    inp = _inp(observation)
+    cloud = collision_cloud(inp)
+    T = np.asarray(inp.T_world_cam)
+    w = cloud @ T[:3, :3].T + T[:3, 3]
+    assert len(cloud) and (w[:, 2] > inp.workspace_min_m[2] + TABLE_BAND_M).all()
+    _, cut = preprocess(inp, 1000, np.random.default_rng(0))
+    wc = cut @ T[:3, :3].T + T[:3, 3]
+    above = wc[wc[:, 2] > inp.workspace_min_m[2] + TABLE_BAND_M]
+    assert len(cloud) >= len(above)  # the uncut cloud holds every object point of the cut one

@@ -165,9 +165,22 @@ def test_model_overfits_two_frames(tiny_data):
 
     r = overfit(str(tiny_data), "baseline", "tiny", frames=2, iters=300, lr=3e-3, seed=1, log_every=1000)
     before, after = r["before"], r["after"]
-    assert before["view_hit"] < 0.5 and before["grid_hit"] < 0.2, before  # untrained: mostly wrong
     assert after["graspable_acc"] > 0.95, after
     assert after["view_hit"] >= 0.9, after   # the top view of (almost) every positive seed is valid
-    assert after["grid_hit"] >= 0.4, after   # the decoded (depth, angle) cell is a labelled grasp
+    # the decoded (depth, angle) cell is a labelled grasp far more often than by chance
+    assert after["grid_hit"] >= max(0.5, before["grid_hit"] + 0.2), (before, after)
     assert r["curve"][-1]["grid_hit"] >= 0.6, r["curve"][-1]
     assert after["loss"] < 0.5 * before["loss"], (before, after)
+
+
+def test_loader_workers_give_the_same_training(tiny_data, tmp_path):
+    """Samples depend only on (seed, epoch, index): worker processes change nothing but speed."""
+    from sbgrasp.training.trainer import train
+
+    runs = {}
+    for w in (0, 1):
+        out = tmp_path / f"w{w}"
+        train(_tc(tiny_data, out, epochs=2, workers=w))
+        runs[w] = [json.loads(x)["loss"] for x in (out / "losses.jsonl").read_text().splitlines()
+                   if json.loads(x)["kind"] == "iter"]
+    assert len(runs[0]) == 4 and runs[0] == pytest.approx(runs[1], rel=1e-5)

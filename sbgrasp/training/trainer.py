@@ -59,6 +59,7 @@ class TrainConfig:
     augment: bool = True          # flip / rotation augmentation of the samples
     max_frames: int | None = None  # use only the first frames of the split (quick runs)
     threads: int = 1
+    workers: int = 0              # DataLoader worker processes building samples (0 = in the training process)
     progress: bool = True
     stop_after: int | None = None  # stop this invocation after that many epochs (tests: a simulated interruption)
     keep_epochs: bool = False     # also keep every epoch's model as OUT/epoch_NNN.pt (validation curves)
@@ -269,15 +270,21 @@ class Trainer:
             model.train()
             order = self._order(len(ds), epoch)
             batches = [order[i:i + tc.batch_size] for i in range(0, len(order), tc.batch_size)]
-            it = batches
+            # samples depend only on (seed, epoch, index): the same batches with or without workers
+            if tc.workers > 0:
+                from torch.utils.data import DataLoader
+
+                it = DataLoader(ds, batch_sampler=batches, collate_fn=lambda b: batch_to_labels(collate_fn(b)),
+                                num_workers=int(tc.workers), prefetch_factor=2)
+            else:
+                it = (batch_to_labels(collate_fn([ds[j] for j in bidx])) for bidx in batches)
             bar = None
             if tc.progress and tqdm is not None:
-                bar = tqdm(batches, desc=f"{tc.model} epoch {epoch + 1}/{tc.epochs}", unit="it", leave=True)
+                bar = tqdm(it, total=len(batches), desc=f"{tc.model} epoch {epoch + 1}/{tc.epochs}", unit="it",
+                           leave=True)
                 it = bar
             sums: dict[str, float] = {}
-            for i, bidx in enumerate(it):
-                batch = collate_fn([ds[j] for j in bidx])
-                pts, labels = batch_to_labels(batch)
+            for i, (pts, labels) in enumerate(it):
                 if mcfg.variant == "seg":
                     pred = model(pts)
                     loss, terms = seg_loss(pred, labels, pts)
