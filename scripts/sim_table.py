@@ -3,10 +3,13 @@
 
     python scripts/sim_table.py OUT --detector LABEL=SPEC [--detector ...] [--pair A,B ...]
                                 [--scenes 10] [--trials N] [--workers 2]
+                                [--isolated PROTOCOL] [--clutter PROTOCOL] [--only isolated|clutter]
 
-Each detector runs the shipped protocols (``benchmarks/protocols/isolated.json``: 10 GSS
+Each detector runs the protocols (default ``benchmarks/protocols/isolated.json``: 10 GSS
 objects x 3 resting poses, one attempt each; ``clutter.json``: 5-6 GSS/GDS objects per
-scene, at most 8 attempts) on the same seeds, into ``OUT/<LABEL>/{isolated,clutter}``
+scene, at most 8 attempts; ``--isolated`` / ``--clutter`` name other protocol files in that
+folder or paths, e.g. ``isolated_120`` / ``clutter_20``; ``--scenes`` overrides the clutter
+protocol's scene count) on the same seeds, into ``OUT/<LABEL>/{isolated,clutter}``
 (resumable: re-running continues unfinished runs). ``--pair A,B`` adds the paired
 comparison of B against A (``sbgrasp compare``: exact McNemar on isolated first attempts,
 paired bootstrap over scenes for clutter SR / SCR). Writes ``OUT/table3.md`` and
@@ -24,15 +27,27 @@ def _pct(x) -> str:
     return "n/a" if x is None else f"{100 * x:.1f}"
 
 
-def run_detector(label: str, spec: str, out: Path, scenes: int, trials: int | None, workers: int) -> dict:
+def _protocol_path(name: str) -> Path:
+    p = Path(name)
+    if p.is_file():
+        return p
+    root = Path(__file__).resolve().parents[1] / "benchmarks" / "protocols"
+    q = root / (name if name.endswith(".json") else f"{name}.json")
+    if not q.is_file():
+        raise SystemExit(f"no protocol {name!r} (not a file, not in {root})")
+    return q
+
+
+def run_detector(label: str, spec: str, out: Path, scenes: int | None, trials: int | None, workers: int,
+                 protocols: dict | None = None, kinds=("isolated", "clutter")) -> dict:
     from sbgrasp.trials.protocol import Protocol
     from sbgrasp.trials.runner import RunOptions, run_trials
 
-    root = Path(__file__).resolve().parents[1] / "benchmarks" / "protocols"
+    protocols = protocols or {"isolated": "isolated", "clutter": "clutter"}
     res = {}
-    for kind in ("isolated", "clutter"):
-        proto = Protocol.load(root / f"{kind}.json")
-        if kind == "clutter":
+    for kind in kinds:
+        proto = Protocol.load(_protocol_path(protocols[kind]))
+        if kind == "clutter" and scenes is not None:
             proto = proto.with_overrides(scenes=scenes)
         d = out / label / kind
         res[kind] = run_trials(proto, spec, RunOptions(out_dir=str(d), workers=workers, resume=(d / "config.json").exists(),
@@ -45,7 +60,10 @@ def main(argv=None) -> int:
     ap.add_argument("out")
     ap.add_argument("--detector", action="append", required=True, help="LABEL=SPEC")
     ap.add_argument("--pair", action="append", default=[], help="A,B: paired comparison of B against A")
-    ap.add_argument("--scenes", type=int, default=10)
+    ap.add_argument("--scenes", type=int, default=None, help="clutter scenes (default: the protocol's)")
+    ap.add_argument("--isolated", default="isolated", help="isolated protocol (name in benchmarks/protocols or path)")
+    ap.add_argument("--clutter", default="clutter", help="clutter protocol (name in benchmarks/protocols or path)")
+    ap.add_argument("--only", choices=("isolated", "clutter"), default=None, help="run one kind only")
     ap.add_argument("--trials", type=int, default=None, help="isolated: first N trials only")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args(argv)
@@ -54,7 +72,14 @@ def main(argv=None) -> int:
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     dets = [tuple(d.split("=", 1)) if "=" in d else (d, d) for d in a.detector]
-    summaries = {label: run_detector(label, spec, out, a.scenes, a.trials, a.workers) for label, spec in dets}
+    kinds = (a.only,) if a.only else ("isolated", "clutter")
+    protocols = {"isolated": a.isolated, "clutter": a.clutter}
+    summaries = {label: run_detector(label, spec, out, a.scenes, a.trials, a.workers, protocols, kinds)
+                 for label, spec in dets}
+    if a.only:
+        print(json.dumps({label: {k: summaries[label][a.only].get(k) for k in ("sr", "successes", "attempts", "scr")}
+                          for label, _ in dets}, indent=1))
+        return 0
     lines = ["| detector | isolated SR % [95 % CI] (k/n) | clutter SR % [95 % CI] (k/n) | clutter SCR % [95 % CI] (k/n) |",
              "|---|---|---|---|"]
     for label, spec in dets:

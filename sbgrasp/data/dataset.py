@@ -124,9 +124,10 @@ class FrameLabelSource:
                 self._coll.popitem(last=False)
         return self._coll[key]
 
-    def codes(self, name: str, sid: str | None, idx: np.ndarray | None = None) -> dict:
-        """Compact labels of points ``idx``: ``{"code" uint8, "width" float16 (opening, m),
-        "tolerance" float16 (m)}``, each (n, V, A, D), scene collisions applied; ``"grid"`` the mu grid."""
+    def codes(self, name: str, sid: str | None, idx: np.ndarray | None = None, float_dtype=np.float16) -> dict:
+        """Compact labels of points ``idx`` (all if None): ``{"code" uint8, "width" (opening, m),
+        "tolerance" (m)}``, each (n, V, A, D), scene collisions applied; ``"grid"`` the mu grid.
+        Widths and tolerances in ``float_dtype`` (float16: the trainer's compact samples)."""
         c = self._compact(name)
         sel = slice(None) if idx is None else np.asarray(idx, dtype=np.int64)
         code = c["code"][sel].copy()
@@ -134,26 +135,17 @@ class FrameLabelSource:
             coll = self.scene_collision(sid, name)
             if coll is not None:
                 code[coll[sel]] = 0
-        tol = (c["tol"][sel] * np.float16(1e-3)).astype(np.float16)
+        tol = c["tol"][sel].astype(float_dtype) * float_dtype(1e-3)
         tol[code == 0] = 0
-        return {"code": code, "width": c["width"][sel], "tolerance": tol, "grid": c["grid"]}
+        return {"code": code, "width": c["width"][sel].astype(float_dtype), "tolerance": tol, "grid": c["grid"]}
 
     def labels(self, name: str, sid: str | None, idx: np.ndarray | None = None) -> dict:
         """``{"mu", "width", "tolerance"}`` (n, V, A, D) float32 of points ``idx`` (all if None).
 
         ``width`` is the jaw opening (contact width + the labels' clearance on each side, the
         width the labels were collision-checked at; :func:`sbgrasp.grasp.jaw_opening`)."""
-        c = self._compact(name)
-        sel = slice(None) if idx is None else np.asarray(idx, dtype=np.int64)
-        code = c["code"][sel].copy()
-        if sid is not None:
-            coll = self.scene_collision(sid, name)
-            if coll is not None:
-                code[coll[sel]] = 0
-        mu = decode_mu(code, c["grid"])
-        tol = c["tol"][sel].astype(np.float32) * np.float32(1e-3)
-        tol[code == 0] = 0.0
-        return {"mu": mu, "width": c["width"][sel].astype(np.float32), "tolerance": tol}
+        c = self.codes(name, sid, idx, float_dtype=np.float32)
+        return {"mu": decode_mu(c["code"], c["grid"]), "width": c["width"], "tolerance": c["tolerance"]}
 
     def object_labels(self, name: str, sid: str | None):
         """All points' labels as a simple namespace (points, mu, width, tolerance)."""
