@@ -1,43 +1,38 @@
 #!/usr/bin/env bash
-# Rebuild the dataset and the three shipped cpu-preset weights (sbgrasp/weights/*_cpu.pt + .json),
-# and optionally the ablation models of the Table 1 analogue.
+# Rebuild the dataset and the shipped cpu-preset weights (sbgrasp/weights/*_cpu.pt + .json).
 #
-#   scripts/train_shipped.sh [WORK_DIR] [EPOCHS] [SEG_EPOCHS] [ABLATION_EPOCHS]
-#       defaults: runs/shipped, 8, 6, 0 (0 = no ablation models)
+#   scripts/train_shipped.sh [WORK_DIR] [EPOCHS] [SEG_EPOCHS]
+#       defaults: runs/train, 10, 0 (0 = keep the shipped segmentation net)
 #
-# Dataset: the "shipped-cpu" configuration (sbgrasp/training/shipped_data.py; resumable), plus the
-# separate "shipped-cpu-test" test set the AP tables use. Training: one torch thread per model,
-# baseline and full side by side (one per core), each run resumable: re-running the script
-# continues where it stopped. The committed weights: EPOCHS=8, SEG_EPOCHS=6; the ablation models
-# of the README's Table 1 (and the full model they are compared with): ABLATION_EPOCHS=1.
+# Dataset: the "default" preset (the whole object library: 34 seen objects in 40 training scenes
+# x 8 views; 8 test scenes x 4 views per split), generated into runs/default (resumable; about
+# 8 minutes on 2 cores). Training: one torch thread per model, baseline and full side by side
+# (one per core), every epoch's model kept (epoch_NNN.pt, for scripts/val_curve.py), each run
+# resumable: re-running the script continues where it stopped. The committed baseline / full
+# weights: EPOCHS=10 on runs/default. The committed seg_cpu.pt was trained earlier (6 epochs on
+# the smaller shipped-cpu set, sbgrasp/weights/seg_cpu.json); SEG_EPOCHS > 0 retrains it here.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-WORK=${1:-runs/shipped}
-EPOCHS=${2:-8}
-SEG_EPOCHS=${3:-6}
-ABL_EPOCHS=${4:-0}
+WORK=${1:-runs/train}
+EPOCHS=${2:-10}
+SEG_EPOCHS=${3:-0}
+DATA=runs/default
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 mkdir -p "$WORK"
-python -m sbgrasp.training.shipped_data "$WORK/data" --workers 2 --no-progress
-python -m sbgrasp.training.shipped_data "$WORK/test_data" --test --workers 2 --no-progress
-sbgrasp data histogram --data "$WORK/data" --no-progress
+sbgrasp data generate --config default --out "$DATA" --workers 2 --no-progress
+sbgrasp data histogram --data "$DATA" --no-progress
 train() {  # train NAME EPOCHS ARGS...
   local name=$1 epochs=$2; shift 2
-  sbgrasp train --preset cpu --data "$WORK/data" --out "$WORK/$name" --epochs "$epochs" --seed 0 \
-    --resume --threads 1 --no-progress "$@"
+  sbgrasp train --preset cpu --data "$DATA" --out "$WORK/$name" --epochs "$epochs" --seed 0 \
+    --resume --threads 1 --keep-epochs --no-progress "$@"
 }
 train baseline "$EPOCHS" --model baseline > "$WORK/train_baseline.log" 2>&1 &
 train full "$EPOCHS" --model full > "$WORK/train_full.log" 2>&1 &
 wait
-train seg "$SEG_EPOCHS" --model seg > "$WORK/train_seg.log" 2>&1
-for m in seg baseline full; do
+for m in baseline full; do
   python -m sbgrasp.training.export "$WORK/$m" "$m"
 done
-if [ "$ABL_EPOCHS" -gt 0 ]; then
-  train full_noMsCG "$ABL_EPOCHS" --model full --no-mscg > "$WORK/train_full_noMsCG.log" 2>&1 &
-  train full_noSBL "$ABL_EPOCHS" --model full --no-sbl > "$WORK/train_full_noSBL.log" 2>&1 &
-  wait
-  train full_noNcM "$ABL_EPOCHS" --model full --no-ncm > "$WORK/train_full_noNcM.log" 2>&1 &
-  train full_short "$ABL_EPOCHS" --model full > "$WORK/train_full_short.log" 2>&1 &
-  wait
+if [ "$SEG_EPOCHS" -gt 0 ]; then
+  train seg "$SEG_EPOCHS" --model seg > "$WORK/train_seg.log" 2>&1
+  python -m sbgrasp.training.export "$WORK/seg" seg
 fi
