@@ -223,6 +223,40 @@ def test_table_test_rejects_grasps_whose_fingers_go_below_the_table(observation)
     assert hit[3] and not hit[4]
 
 
+def test_fit_above_table_shortens_the_depth_of_grasps_on_thin_parts(observation):
+    from sbgrasp.detectors.learned import MIN_DEPTH_M, TABLE_CLEARANCE_M, fit_above_table, table_collisions
+    from sbgrasp.grasp import rotation_from_approach
+
+    inp = _inp(observation)
+    T = np.asarray(inp.T_world_cam)
+    z_table = float(inp.workspace_min_m[2])
+
+    def row(height, depth, approach):
+        R_world = rotation_from_approach(np.asarray(approach, float)[None], np.array([0.0]))[0]
+        g = np.zeros(17)
+        g[0], g[1], g[2], g[3] = 1.0, 0.03, 0.02, depth
+        g[4:13] = (T[:3, :3].T @ R_world).reshape(-1)
+        g[13:16] = T[:3, :3].T @ (np.array([0.5, 0.0, z_table + height]) - T[:3, 3])
+        return g
+
+    down = (0.0, 0.0, -1.0)
+    g = np.stack([row(0.004, 0.02, down),    # a 4 mm part: tips 16 mm below the table -> too deep to fix
+                  row(0.012, 0.02, down),    # tips 8 mm below: shorten to 20 - 8 - 1.5 = 10.5 mm
+                  row(0.03, 0.02, down),     # clear: unchanged
+                  row(0.005, 0.02, (1.0, 0.0, 0.0))])  # horizontal approach below the table: no fix
+    out, ok = fit_above_table(g, inp)
+    assert ok.tolist() == [False, True, True, False]
+    assert out[1, 3] == pytest.approx(0.02 - (0.02 - 0.012) - TABLE_CLEARANCE_M, abs=1e-9)
+    assert out[2, 3] == 0.02 and out[1, 3] >= MIN_DEPTH_M
+    assert not table_collisions(out[ok], inp).any()
+    # shortened by exactly the clearance margin: the lowest point sits TABLE_CLEARANCE_M above the table
+    from sbgrasp.evaluation.collision import plane_clearance
+
+    R = T[:3, :3][None] @ out[1:2, 4:13].reshape(-1, 3, 3)
+    t = out[1:2, 13:16] @ T[:3, :3].T + T[:3, 3]
+    assert plane_clearance(R, t, out[1:2, 1], out[1:2, 3], (0, 0, 1), z_table)[0] == pytest.approx(TABLE_CLEARANCE_M)
+
+
 def test_learned_detector_counts_and_one_grasp_per_seed(observation, tiny_weights):
     inp = _inp(observation)
     det = _detector("baseline", tiny_weights).inner

@@ -11,7 +11,8 @@ Keyword arguments (``load_detector(name, **kw)``): ``collision_detection=True`` 
 table test and the model-free CD; False switches both off), ``weights`` / ``seg_weights``
 (paths; default the shipped ``sbgrasp/weights/{variant}_cpu.pt`` and ``seg_cpu.pt``),
 ``threads`` (torch threads; default: leave torch's setting), ``seed`` (point sampling),
-``min_seeds`` (keep at least this many seeds, the most probably graspable, when fewer pass
+``read`` (``"grid"`` / ``"angle_head"``: how (angle, depth) are read, default from the
+checkpoint's training losses, see :func:`sbgrasp.nn.decode.decode_options`), ``min_seeds`` (keep at least this many seeds, the most probably graspable, when fewer pass
 the graspable threshold; default 32), ``all_seeds`` (one grasp per seed, every seed: what
 the AP evaluation uses, ``sbgrasp.evaluation.predict``).
 
@@ -25,7 +26,10 @@ Grasps: per kept seed one candidate per depth bin (``nn.decode``); then
 
 1. the **table test**: a candidate whose fingers or palm (the box gripper of the labels,
    opened to the grasp's width) reach below the table plane ``z = workspace_min_m[2]``
-   (world frame) is dropped -- the same test the labels' scene collisions apply;
+   (world frame; the box test of the labels' scene collisions) gets a shorter depth, so that
+   its lowest point ends ``TABLE_CLEARANCE_M`` above the table, when at least ``MIN_DEPTH_M``
+   of fingertip then still reaches past the grasp point (thin parts lying flat: the jaws
+   close on what stands above the fingertips); otherwise it is dropped;
 2. the **model-free CD** on the *uncut* workspace cloud (every point in the workspace box,
    so neighbours and fingers beyond the input crop are seen) without the table points
    (those within ``table_band_m`` of the plane, which step 1 handles exactly: noisy table
@@ -50,6 +54,8 @@ WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 MARGIN_M = 0.02
 TABLE_BAND_M = 0.004  # points this close to the table plane are the table (d435 noise ~1 mm at 0.6 m)
 DEFAULT_MIN_SEEDS = 32
+TABLE_CLEARANCE_M = 0.0015  # fingertips at least this far above the table (the antipodal sampler's figure)
+MIN_DEPTH_M = 0.004         # a depth-shortened grasp keeps at least this much fingertip past its point
 
 _MODEL_CACHE: dict = {}
 
@@ -116,18 +122,53 @@ def collision_cloud(inp: DetectorInput, table_band_m: float = TABLE_BAND_M) -> n
     return cam[in_ws & above]
 
 
+def _world_grasps(grasps: np.ndarray, inp: DetectorInput):
+    from sbgrasp.grasp import ROT, TRANS
+
+    g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17)
+    T = np.asarray(inp.T_world_cam, dtype=np.float64)
+    return g, T[:3, :3][None] @ g[:, ROT].reshape(-1, 3, 3), g[:, TRANS] @ T[:3, :3].T + T[:3, 3]
+
+
 def table_collisions(grasps: np.ndarray, inp: DetectorInput) -> np.ndarray:
     """(n,) bool: the box gripper of each camera-frame grasp reaches below the table plane."""
     from sbgrasp.evaluation.collision import plane_collisions
-    from sbgrasp.grasp import DEPTH, ROT, TRANS, WIDTH
+    from sbgrasp.grasp import DEPTH, WIDTH
 
-    g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17)
+    g, R, t = _world_grasps(grasps, inp)
     if len(g) == 0:
         return np.zeros(0, dtype=bool)
-    T = np.asarray(inp.T_world_cam, dtype=np.float64)
-    R = T[:3, :3][None] @ g[:, ROT].reshape(-1, 3, 3)
-    t = g[:, TRANS] @ T[:3, :3].T + T[:3, 3]
     return plane_collisions(R, t, g[:, WIDTH], g[:, DEPTH], (0.0, 0.0, 1.0), float(inp.workspace_min_m[2]))
+
+
+def fit_above_table(grasps: np.ndarray, inp: DetectorInput, clearance_m: float = TABLE_CLEARANCE_M,
+                    min_depth_m: float = MIN_DEPTH_M) -> tuple[np.ndarray, np.ndarray]:
+    """Shorten the depth of grasps whose gripper reaches below the table so that its lowest point
+    ends ``clearance_m`` above it (the jaws then close on the part of a thin object that stands
+    above the fingertips, as the antipodal sampler's continuous depth does).
+
+    Returns ``(grasps with adjusted depth (n, 17), ok (n,))``: ``ok`` is False where that would
+    leave less than ``min_depth_m`` of fingertip past the grasp point, or where the approach does
+    not point downwards (no shift along it raises the gripper). Grasps clear of the table keep
+    their depth."""
+    from sbgrasp.evaluation.collision import plane_clearance
+    from sbgrasp.grasp import DEPTH, WIDTH
+
+    g, R, t = _world_grasps(grasps, inp)
+    g = g.copy()
+    if len(g) == 0:
+        return g, np.zeros(0, dtype=bool)
+    clr = plane_clearance(R, t, g[:, WIDTH], g[:, DEPTH], (0.0, 0.0, 1.0), float(inp.workspace_min_m[2]))
+    need = clearance_m - clr                     # how much the gripper must rise (m)
+    down = -R[:, 2, 0]                           # downward component of the approach (world)
+    low = need > 0
+    ok = ~low
+    with np.errstate(divide="ignore", invalid="ignore"):
+        shift = np.where(down > 0.05, need / down, np.inf)  # a pull-back of s along the approach raises s * down
+    new_depth = g[:, DEPTH] - shift
+    fix = low & np.isfinite(shift) & (new_depth >= min_depth_m)
+    g[fix, DEPTH] = new_depth[fix]
+    return g, ok | fix
 
 
 class LearnedDetector:
@@ -137,7 +178,8 @@ class LearnedDetector:
 
     def __init__(self, variant: str = "full", strategy: str = "plain", collision_detection: bool = True,
                  weights=None, seg_weights=None, threads: int | None = None, seed: int = 0, name: str | None = None,
-                 collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False):
+                 collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
+                 read: str | None = None):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -156,6 +198,13 @@ class LearnedDetector:
         self.seed = int(seed)
         self.min_seeds = int(min_seeds)
         self.all_seeds = bool(all_seeds)
+        from sbgrasp.nn.decode import READ_MODES, decode_options
+
+        self.decode = decode_options(self.config)
+        if read is not None:
+            if read not in READ_MODES:
+                raise ValueError(f"read must be one of {READ_MODES}, got {read!r}")
+            self.decode["read"] = read
         self.last_counts: dict[str, int] = {}
         self.name = name or (variant if strategy == "plain" else f"{variant}+{strategy}")
         self.last_timing: dict[str, float] = {}
@@ -164,7 +213,7 @@ class LearnedDetector:
         import torch
 
         from sbgrasp.grasp import WIDTH, sort_by_score
-        from sbgrasp.nn.decode import best_per_seed, decode_candidates, decode_options
+        from sbgrasp.nn.decode import best_per_seed, decode_candidates
         from sbgrasp.nn.sampling import predict_with_sampling
 
         t0 = time.perf_counter()
@@ -183,7 +232,7 @@ class LearnedDetector:
         t2 = time.perf_counter()
         # float64 rows, widths clipped in float64 (a float32 0.1 reads 0.1000000015)
         grasps, seeds = decode_candidates(pred, graspable_only=graspable_only, min_seeds=self.min_seeds,
-                                          per_depth=True, **decode_options(self.config))[0]
+                                          per_depth=True, **self.decode)[0]
         grasps[:, WIDTH] = np.clip(grasps[:, WIDTH], 0.0, 0.1)
         self.last_strategy_used = int(pred["strategy_used"][0])
         counts = {"seeds": int(len(np.unique(seeds))), "candidates": int(len(grasps))}
@@ -191,7 +240,7 @@ class LearnedDetector:
         if self.collision_detection and len(grasps):
             from sbgrasp.nn.collision import ModelFreeCollisionDetector
 
-            ok = ~table_collisions(grasps, inp)
+            grasps, ok = fit_above_table(grasps, inp)
             counts["table_ok"] = int(ok.sum())
             grasps, seeds = grasps[ok], seeds[ok]
             if len(grasps):

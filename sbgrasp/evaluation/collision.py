@@ -238,9 +238,10 @@ def box_corners(R, t, width, depth, geom: GripperGeometry = DEFAULT_GRIPPER) -> 
     return np.einsum("gij,gkj->gki", R, local) + t[:, None, :]
 
 
-def plane_collisions(R, t, width, depth, plane_normal, plane_offset: float,
-                     geom: GripperGeometry = DEFAULT_GRIPPER, tol_m: float = 1e-4) -> np.ndarray:
-    """(G,) bool: some gripper box reaches below the plane ``n . p = offset`` (n points out of the solid side).
+def plane_clearance(R, t, width, depth, plane_normal, plane_offset: float,
+                    geom: GripperGeometry = DEFAULT_GRIPPER) -> np.ndarray:
+    """(G,) signed height (m) of the lowest point of the gripper boxes (fingers, palm) above the
+    plane ``n . p = offset`` (n points out of the solid side); negative = below it.
 
     Per box the lowest corner is ``n . centre - sum_k |n . axis_k| half_k`` (no corner enumeration).
     """
@@ -257,4 +258,10 @@ def plane_collisions(R, t, width, depth, plane_normal, plane_offset: float,
     low_fingers = nt + r[:, 0] * fx_c - ar[:, 0] * fx_h - ar[:, 1] * (fw / 2) - ar[:, 2] * (h / 2)
     low = low_fingers - ar[:, 1] * fy_c      # the lower of the two fingers (centres at y = +-fy_c)
     low_palm = nt + r[:, 0] * (-db - fw / 2) - ar[:, 0] * (fw / 2) - ar[:, 1] * (w / 2 + fw) - ar[:, 2] * (h / 2)
-    return np.minimum(low, low_palm) < float(plane_offset) - tol_m
+    return np.minimum(low, low_palm) - float(plane_offset)
+
+
+def plane_collisions(R, t, width, depth, plane_normal, plane_offset: float,
+                     geom: GripperGeometry = DEFAULT_GRIPPER, tol_m: float = 1e-4) -> np.ndarray:
+    """(G,) bool: some gripper box reaches below the plane ``n . p = offset`` (see :func:`plane_clearance`)."""
+    return plane_clearance(R, t, width, depth, plane_normal, plane_offset, geom) < -tol_m
