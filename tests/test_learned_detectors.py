@@ -310,3 +310,15 @@ def test_collision_cloud_keeps_the_workspace_without_the_table(observation):
     wc = cut @ T[:3, :3].T + T[:3, 3]
     above = wc[wc[:, 2] > inp.workspace_min_m[2] + TABLE_BAND_M]
     assert len(cloud) >= len(above)  # the uncut cloud holds every object point of the cut one
+
+
+def test_importing_the_learned_module_first_keeps_the_builtin_detectors():
+    import subprocess
+    import sys
+
+    code = ("import sbgrasp.detectors.learned\n"
+            "from sbgrasp.evaluation.predict import load_for_evaluation\n"
+            "print(load_for_evaluation('antipodal').name)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().endswith("antipodal")

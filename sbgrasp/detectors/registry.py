@@ -19,9 +19,16 @@ def register_detector(name: str, factory: Callable[..., object]) -> None:
     _FACTORIES[name] = factory
 
 
+_BUILTINS_LOADED = False
+
+
 def _builtin() -> None:
-    if _FACTORIES:
+    # a flag, not "any factory registered": importing a detector module that registers itself
+    # (e.g. sbgrasp.detectors.learned) must not hide the built-in ones
+    global _BUILTINS_LOADED
+    if _BUILTINS_LOADED:
         return
+    _BUILTINS_LOADED = True
     from sbgrasp.detectors.antipodal import AntipodalDetector
     from sbgrasp.detectors.oracle import OracleDetector
 
