@@ -11,6 +11,9 @@
   (dice_v1, mug_v1) and 2 novel (apple, key), no training scenes, 4 / 2 / 2 test scenes x 2 views, 128 labelled points per
   object (the shipped dataset's labels), 640x360 frames, ``d435`` noise. About 2 minutes on
   2 cores from nothing, seconds with the label cache.
+* ``large`` -- ``default`` with 160 training scenes (1280 training frames, 4x ``default``'s;
+  the validation curves of the ``default``-trained models flatten after 5 epochs); the same
+  labels (cached) and test splits' size. About 15 minutes on 2 cores with the label cache.
 * ``paper`` -- GraspNet-1Billion's scale: 100 training scenes and 30 test scenes per
   split, 256 views each, 512 points per object, 1280x720 frames (days on 2 cores).
 """
@@ -20,7 +23,7 @@ from __future__ import annotations
 from sbgrasp.data.annotate import AnnotationConfig
 from sbgrasp.data.generate import DatasetConfig, ViewConfig
 
-PRESETS = ("tiny", "ci", "default", "paper")
+PRESETS = ("tiny", "ci", "default", "large", "paper")
 
 
 def preset(name: str) -> DatasetConfig:
@@ -52,6 +55,10 @@ def preset(name: str) -> DatasetConfig:
             scenes={"train": 40, "test_seen": 8, "test_similar": 8, "test_novel": 8},
             views=(8, 4), objects_per_scene=(5, 8), image_scale=0.5,
         )
+    if name == "large":
+        return preset("default").replace(
+            name="large", seed=2025,
+            scenes={"train": 160, "test_seen": 8, "test_similar": 8, "test_novel": 8})
     if name == "paper":
         return DatasetConfig(
             name="paper", seed=2022,
