@@ -24,6 +24,7 @@ def register(subparsers) -> None:
     t.add_argument("--max-frames", type=int, default=None, help="only the first frames of the split (quick runs)")
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     t.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (default 0: load in-process)")
+    t.add_argument("--device", default="cpu", help="torch device, e.g. cuda (default cpu)")
     t.add_argument("--keep-epochs", action="store_true", help="also keep each epoch's model as OUT/epoch_NNN.pt")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=_train)
@@ -54,7 +55,7 @@ def _train(args) -> int:
                      batch_size=args.batch_size, lr=args.lr, seed=args.seed, mscg=not args.no_mscg,
                      sbl=not args.no_sbl, ncm=not args.no_ncm, max_frames=args.max_frames, threads=args.threads,
                      progress=not args.no_progress, keep_epochs=args.keep_epochs,
-                     workers=args.workers)
+                     workers=args.workers, device=args.device)
     try:
         s = train(tc, resume=args.resume)
     except CheckpointError as exc:

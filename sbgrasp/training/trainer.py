@@ -60,6 +60,7 @@ class TrainConfig:
     max_frames: int | None = None  # use only the first frames of the split (quick runs)
     threads: int = 1
     workers: int = 0              # DataLoader worker processes building samples (0 = in the training process)
+    device: str = "cpu"           # torch device of the model and the batches ("cuda" on a GPU machine)
     progress: bool = True
     stop_after: int | None = None  # stop this invocation after that many epochs (tests: a simulated interruption)
     keep_epochs: bool = False     # also keep every epoch's model as OUT/epoch_NNN.pt (validation curves)
@@ -243,6 +244,8 @@ class Trainer:
         else:
             model = build_model(mcfg)
             meta = {}
+        dev = torch.device(tc.device)
+        model.to(dev)  # before the optimizer: its state (when resumed) is cast to the parameters' device
         opt = torch.optim.Adam(model.parameters(), lr=tc.lr, weight_decay=tc.weight_decay)
         sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=tc.lr, total_steps=max(1, tc.epochs * steps))
         if meta.get("optimizer"):
@@ -285,11 +288,12 @@ class Trainer:
                 it = bar
             sums: dict[str, float] = {}
             for i, (pts, labels) in enumerate(it):
+                pts = pts.to(dev, non_blocking=True)
                 if mcfg.variant == "seg":
                     pred = model(pts)
                     loss, terms = seg_loss(pred, labels, pts)
                 else:
-                    pred = model(pts, labels["grasp_points"], labels["grasp_points_valid"])
+                    pred = model(pts, labels["grasp_points"].to(dev), labels["grasp_points_valid"].to(dev))
                     loss, terms = grasp_loss(pred, labels, sbl_weights=sbl_w, alpha=mcfg.loss_alpha,
                                              graspable_min_views=mcfg.graspable_min_views,
                                              graspable_score_thresh=mcfg.graspable_score_thresh,
