@@ -97,29 +97,34 @@ def _workspace_masks(inp: DetectorInput, cam: np.ndarray, fg_height_m: float, ma
     return world, in_ws & (world[:, 2] >= lo[2] - margin_m), keep
 
 
+def _clouds(inp: DetectorInput, fg_height_m: float, margin_m: float, table_band_m: float):
+    """One pass over the depth image: ``(cut (n, 3), collision (m, 3))`` camera-frame clouds, the
+    network-input crop and the whole workspace box less the table band (see the module doc)."""
+    cam = inp.point_cloud("camera")
+    if len(cam) == 0:
+        return cam.reshape(0, 3), cam.reshape(0, 3)
+    world, in_ws, keep = _workspace_masks(inp, cam, fg_height_m, margin_m)
+    above = world[:, 2] > float(inp.workspace_min_m[2]) + table_band_m
+    return cam[keep], cam[in_ws & above]
+
+
+def _sample(scene: np.ndarray, num_points: int, rng: np.random.Generator) -> np.ndarray:
+    if len(scene) == 0:
+        return scene
+    return scene[rng.choice(len(scene), num_points, replace=len(scene) < num_points)]
+
+
 def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg_height_m: float = 0.01,
                margin_m: float = MARGIN_M) -> tuple[np.ndarray, np.ndarray]:
     """``(sampled (num_points, 3), cut (n, 3))`` camera-frame clouds of an observation: the
     network input and the cloud it was drawn from (see the module doc)."""
-    cam = inp.point_cloud("camera")
-    if len(cam) == 0:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    _, _, keep = _workspace_masks(inp, cam, fg_height_m, margin_m)
-    scene = cam[keep]
-    if len(scene) == 0:
-        return scene, scene
-    idx = rng.choice(len(scene), num_points, replace=len(scene) < num_points)
-    return scene[idx], scene
+    scene, _ = _clouds(inp, fg_height_m, margin_m, TABLE_BAND_M)
+    return _sample(scene, num_points, rng), scene
 
 
 def collision_cloud(inp: DetectorInput, table_band_m: float = TABLE_BAND_M) -> np.ndarray:
     """Camera-frame points of the whole workspace box, less the table band (for the model-free CD)."""
-    cam = inp.point_cloud("camera")
-    if len(cam) == 0:
-        return cam
-    world, in_ws, _ = _workspace_masks(inp, cam, 0.01, MARGIN_M)
-    above = world[:, 2] > float(inp.workspace_min_m[2]) + table_band_m
-    return cam[in_ws & above]
+    return _clouds(inp, 0.01, MARGIN_M, table_band_m)[1]
 
 
 def _world_grasps(grasps: np.ndarray, inp: DetectorInput):
@@ -218,7 +223,8 @@ class LearnedDetector:
 
         t0 = time.perf_counter()
         rng = np.random.default_rng([self.seed, max(0, int(inp.trial)), max(0, int(inp.attempt))])
-        pts, _ = preprocess(inp, self.config.num_points, rng)
+        scene, cd_cloud = _clouds(inp, 0.01, MARGIN_M, TABLE_BAND_M)  # one pass over the depth image
+        pts = _sample(scene, self.config.num_points, rng)
         t1 = time.perf_counter()
         if len(pts) == 0:
             self.last_timing = {"preprocess": t1 - t0, "network": 0.0, "decode": 0.0, "cd": 0.0}
@@ -244,7 +250,7 @@ class LearnedDetector:
             counts["table_ok"] = int(ok.sum())
             grasps, seeds = grasps[ok], seeds[ok]
             if len(grasps):
-                collide, empty = ModelFreeCollisionDetector(collision_cloud(inp), self.collision_config).detect(grasps)
+                collide, empty = ModelFreeCollisionDetector(cd_cloud, self.collision_config).detect(grasps)
                 ok = ~collide & ~empty
                 grasps, seeds = grasps[ok], seeds[ok]
             counts["cd_ok"] = int(len(grasps))
