@@ -29,7 +29,10 @@ class DetectorInput:
     depth_m: HxW float32 depth (m, 0 = hole); intrinsics: 3x3 K; T_world_cam: camera pose
     (OpenCV frame); rgb / segmentation: optional images; workspace_min_m / workspace_max_m:
     the world-frame box where objects can be (table top at workspace_min_m[2]);
-    privileged: ground-truth objects, filled only for detectors with ``privileged = True``.
+    privileged: ground-truth objects, filled only for detectors with ``privileged = True``;
+    probe: for privileged detectors that also set ``rehearses = True``, a
+    :class:`sbgrasp.envs.grasp_env.SceneProbe` whose ``try_action(row)`` executes a camera-frame
+    grasp in a mirror of the current scene and returns its AttemptResult (the real scene is untouched).
     """
 
     depth_m: np.ndarray
@@ -40,6 +43,7 @@ class DetectorInput:
     workspace_min_m: tuple = (0.25, -0.25, 0.0)
     workspace_max_m: tuple = (0.75, 0.25, 0.35)
     privileged: list[PrivilegedObject] = field(default_factory=list)
+    probe: object | None = None
     trial: int = -1
     attempt: int = -1
 

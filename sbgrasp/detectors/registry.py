@@ -31,9 +31,11 @@ def _builtin() -> None:
     _BUILTINS_LOADED = True
     from sbgrasp.detectors.antipodal import AntipodalDetector
     from sbgrasp.detectors.oracle import OracleDetector
+    from sbgrasp.detectors.physics_oracle import PhysicsOracleDetector
 
     register_detector("antipodal", AntipodalDetector)
     register_detector("oracle", OracleDetector)
+    register_detector("physics-oracle", PhysicsOracleDetector)
     import importlib.util
 
     # the learned detectors (torch) register themselves when their module is part of the package
@@ -78,6 +80,15 @@ class CheckedDetector:
         self.spec = spec
         self.name = getattr(inner, "name", spec)
         self.privileged = bool(getattr(inner, "privileged", False))
+        self.rehearses = self.privileged and bool(getattr(inner, "rehearses", False))
+
+    @property
+    def last_stats(self) -> dict | None:
+        """What the detector reports about its last call (``last_stats`` or ``last_counts``), if anything."""
+        stats = getattr(self.inner, "last_stats", None)
+        if stats is None:
+            stats = getattr(self.inner, "last_counts", None)
+        return dict(stats) if stats else None
 
     def detect(self, inp: DetectorInput) -> np.ndarray:
         out = self.inner.detect(inp) if hasattr(self.inner, "detect") else self.inner(inp)

@@ -145,6 +145,7 @@ class GraspEnv(gym.Env):
                 self.builder.catalogue.get(n)
             self._isolated_pool = sorted(pool)
         self._viewer: Camera | None = None
+        self._rehearsal = None  # sbgrasp.sim.rehearsal.Rehearsal, built on the first probe()
         self._scene = None
         self._last_grasp_world: Grasp | None = None
         K = cam.intrinsics
@@ -202,11 +203,15 @@ class GraspEnv(gym.Env):
         target = None
         if grasp.object_id >= 0 and self._scene.by_body(grasp.object_id) is not None:
             target = grasp.object_id
+        before = {o.body_id: (o.name, self.cell.world.body_pose(o.body_id)[0]) for o in self._scene.objects}
         result = execute_grasp(self.cell, grasp_world, self._scene.body_ids, target=target,
                                config=self.cell_config.attempt,
                                rng=np.random.default_rng([self._seed, 2, self.attempts]))
         self.attempts += 1
         self.last_attempt = result  # AttemptResult with wall-clock timings per phase
+        # how far every object the attempt did not lift moved (fallen ones included: measured before pruning)
+        disturbance = [(name, float(np.linalg.norm(self.cell.world.body_pose(b)[0] - p0)))
+                       for b, (name, p0) in before.items() if not (result.success and b == result.lifted_object)]
         lifted_name = None
         if result.success:
             self.successes += 1
@@ -220,6 +225,8 @@ class GraspEnv(gym.Env):
         truncated = (not terminated) and self.attempts >= self.max_attempts
         obs = self._observe()
         info = self._info(outcome=result.outcome, lifted=lifted_name, result=result, fallen=fallen)
+        info["disturbance_m"] = [[name, round(d, 6)] for name, d in disturbance]
+        info["max_disturbance_m"] = round(max((d for _, d in disturbance), default=0.0), 6)
         return obs, float(result.success), terminated, truncated, info
 
     def render(self):
@@ -230,6 +237,9 @@ class GraspEnv(gym.Env):
         return self._viewer.render(np.random.default_rng(0)).rgb
 
     def close(self):
+        if getattr(self, "_rehearsal", None) is not None:
+            self._rehearsal.close()
+            self._rehearsal = None
         if getattr(self, "cell", None) is not None:
             self.cell.close()
             self.cell = None
@@ -263,6 +273,23 @@ class GraspEnv(gym.Env):
         path, _ = plan_grasp(self.cell.arm, self.to_world(action), self.cell_config.attempt,
                              self.cell.arm.joint_positions(), np.random.default_rng(0))
         return path is not None
+
+    def probe(self) -> "SceneProbe":
+        """PRIVILEGED: the scene as it is now, mirrored into a second PyBullet client, where grasps
+        can be tried without touching this environment (:mod:`sbgrasp.sim.rehearsal`). Valid until
+        the next ``probe()``; actions are read in this env's action frame and the last observation's
+        camera pose; each try uses the IK random stream the next ``step`` will use."""
+        from sbgrasp.sim.rehearsal import MirroredObject, Rehearsal
+
+        if self._scene is None:
+            raise RuntimeError("call reset() before probe()")
+        if self._rehearsal is None:
+            self._rehearsal = Rehearsal(self.cell_config)
+        objects = [MirroredObject(o.body_id, str(self.builder.catalogue.get(o.name).urdf_path))
+                   for o in self._scene.objects]
+        mirrored = self._rehearsal.mirror(self.cell, objects, rng_seed=(self._seed, 2, self.attempts))
+        T = self._last_frame_T if self.action_frame == "camera" else np.eye(4)
+        return SceneProbe(mirrored, T)
 
     def nearest_object(self, action, max_distance_m: float = 0.05) -> str | None:
         """Name of the object whose visible surface is nearest the grasp point (None if none within range)."""
@@ -298,6 +325,18 @@ class GraspEnv(gym.Env):
                 fallen.append(o.name)
                 self._scene.remove(self.cell, o.body_id)
         return fallen
+
+    def observe(self) -> dict:
+        """A new observation of the scene as it is (a fresh noise draw), without acting."""
+        if self._scene is None:
+            raise RuntimeError("call reset() before observe()")
+        return self._observe()
+
+    @property
+    def last_render_s(self) -> float:
+        """Wall-clock seconds the last observation took to render."""
+        frame = getattr(self, "_last_frame", None)
+        return float(frame.render_time_s) if frame is not None else 0.0
 
     def _observe(self) -> dict:
         rng = np.random.default_rng([self._seed, 3, self._obs_count])
@@ -339,6 +378,31 @@ class GraspEnv(gym.Env):
         """Every setting of the environment (cell, physics, camera, scene), for results files."""
         return {"cell": self.cell_config.to_dict(), "scene": self.scene_config.to_dict(),
                 "max_attempts": self.max_attempts, "action_frame": self.action_frame}
+
+
+class SceneProbe:
+    """Grasps tried on a mirror of one scene state (see :meth:`GraspEnv.probe`)."""
+
+    def __init__(self, mirrored, T_world_action):
+        self._mirrored = mirrored
+        self._T = np.asarray(T_world_action, dtype=np.float64)
+
+    @property
+    def simulated(self) -> int:
+        """Rehearsals run on this state so far."""
+        return self._mirrored.simulated
+
+    @property
+    def wall_s(self) -> float:
+        """Wall-clock seconds spent in those rehearsals."""
+        return self._mirrored.wall_s
+
+    def try_action(self, action):
+        """The :class:`~sbgrasp.sim.attempt.AttemptResult` of ``action`` (11-vector, 17-float row or
+        Grasp, in the env's action frame), as ``step`` reads it; raises GraspFormatError like step."""
+        grasp = grasp_from_action(action)
+        target = grasp.object_id if grasp.object_id >= 0 and grasp.object_id in self._mirrored.id_map else None
+        return self._mirrored.try_grasp(grasp.transformed(self._T), target=target)
 
 
 class IsolatedGraspEnv(GraspEnv):

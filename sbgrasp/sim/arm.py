@@ -66,6 +66,7 @@ class Arm:
     def hold(self, q: np.ndarray) -> None:
         """Command position control toward ``q`` with the rated joint torques."""
         c = self.config
+        self.commanded_q = np.array(q, dtype=np.float64)
         self.pb.setJointMotorControlArray(
             self.body_id, self.joint_indices, self.pb.POSITION_CONTROL,
             targetPositions=list(map(float, q)), targetVelocities=[0.0] * 7, forces=self._forces,

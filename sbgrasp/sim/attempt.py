@@ -135,15 +135,21 @@ def plan_grasp(arm, grasp_world: Grasp, config: AttemptConfig, q_start: np.ndarr
 
 
 def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target: int | None = None,
-                  config: AttemptConfig | None = None, rng: np.random.Generator | None = None) -> AttemptResult:
+                  config: AttemptConfig | None = None, rng: np.random.Generator | None = None,
+                  decide_only: bool = False) -> AttemptResult:
     """Run one attempt in ``cell`` for a grasp in the world frame.
 
     ``scene_objects``: pybullet ids of the objects on the table; ``target``: the object
     that must be lifted (None: any object counts). The arm starts wherever it is.
+    ``decide_only``: stop as soon as the outcome is known (no retreat, no carrying to the
+    bin, no return home): for rehearsals (:mod:`sbgrasp.sim.rehearsal`), whose state is thrown away.
     """
     cfg = config or AttemptConfig()
     rng = rng if rng is not None else np.random.default_rng(0)
     world, arm, gripper = cell.world, cell.arm, cell.gripper
+    retreat = _no_op if decide_only else _retreat
+    release_and_home = _no_op if decide_only else _release_and_home
+    lift_empty = _no_op if decide_only else _lift
     pb = world.pb
     timer = _PhaseTimer()
     sim0 = world.sim_time_s
@@ -193,7 +199,7 @@ def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target:
     completed, _ = arm.move_to(path[0], on_step=check_free_motion)
     timer.mark("motion")
     if not completed:
-        _retreat(cell, cfg)
+        retreat(cell, cfg)
         timer.mark("motion")
         return result("collision", collided_with=collision.get("with"), detail="hit the scene on the way to the pre-grasp", flipped=flipped)
     gripper.open_to(width_open, max_time_s=0.3)
@@ -204,7 +210,7 @@ def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target:
             break
     timer.mark("motion")
     if not completed:
-        _retreat(cell, cfg, back_to=path[0])
+        retreat(cell, cfg, back_to=path[0])
         timer.mark("motion")
         return result("collision", collided_with=collision.get("with"), detail="hit the scene during the approach", flipped=flipped)
 
@@ -214,8 +220,8 @@ def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target:
     timer.mark("grip")
     closed_to = gripper.opening()
     if closed_to < cfg.empty_opening_m or not touched:
-        _lift(cell, cfg, path[-1])
-        _release_and_home(cell, cfg, over_bin=False)
+        lift_empty(cell, cfg, path[-1])
+        release_and_home(cell, cfg, over_bin=False)
         timer.mark("lift")
         return result("empty", detail=f"jaws closed to {closed_to * 1000:.1f} mm on nothing", flipped=flipped)
     z_before = {b: world.body_pose(b)[0][2] for b in scene_objects}
@@ -233,18 +239,22 @@ def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target:
             and not pb.getContactPoints(b, cell.table_id)]
     lifted = held[0] if held else None
     if lifted is None:
-        _release_and_home(cell, cfg, over_bin=False)
+        release_and_home(cell, cfg, over_bin=False)
         timer.mark("motion")
         return result("slipped", touched_objects=touched, detail="object lost during lift or hold", flipped=flipped)
     if target is not None and target not in held:
-        _release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
+        release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
         timer.mark("motion")
         return result("wrong_object", lifted_object=lifted, touched_objects=touched, flipped=flipped)
     if target is not None:
         lifted = target
-    _release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
+    release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
     timer.mark("motion")
     return result("success", lifted_object=lifted, touched_objects=touched, flipped=flipped)
+
+
+def _no_op(*args, **kwargs) -> None:
+    return None
 
 
 def _lift(cell, cfg: AttemptConfig, q_grasp: np.ndarray) -> None:

@@ -103,6 +103,22 @@ class Gripper:
                 break
         return used
 
+    def reapply_command(self) -> None:
+        """Issue the last open / close command again (motor targets are not part of a saved state)."""
+        if self._mode == "close":
+            self.command_close()
+        else:
+            self.command_open(2 * self._target_each)
+
+    @property
+    def command_state(self) -> tuple[str, float]:
+        """(mode, per-finger target [m]) of the last command."""
+        return self._mode, self._target_each
+
+    def set_command_state(self, state: tuple[str, float]) -> None:
+        self._mode, self._target_each = state
+        self.reapply_command()
+
     # ------------------------------------------------------------------ sensing
     def pad_contacts(self, body_id: int) -> tuple[bool, bool]:
         """Whether the left and the right pad touch ``body_id``."""

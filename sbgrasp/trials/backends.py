@@ -28,6 +28,7 @@ class Job:
     video: str = "none"            # none | failures | all
     video_dir: str | None = None
     threads_per_worker: int = 1
+    attribute_failures: bool = False
 
 
 class _TrialWorker:
@@ -42,6 +43,11 @@ class _TrialWorker:
         self.protocol = Protocol.from_dict(job.protocol)
         self.detector = load_detector(job.detector, **job.detector_kwargs)
         self.env = make_env(self.protocol, render=job.video != "none")
+        self.attribution = None
+        if job.attribute_failures:
+            from sbgrasp.detectors.physics_oracle import attribution_oracle
+
+            self.attribution = attribution_oracle()
         try:
             import torch
 
@@ -58,7 +64,7 @@ class _TrialWorker:
 
             recorder = TrialRecorder(self.job.video_dir, spec, keep=self.job.video)
         rows, trial = run_trial(self.env, self.detector, self.protocol, spec, recorder=recorder,
-                                on_attempt=on_attempt)
+                                on_attempt=on_attempt, attribution=self.attribution)
         if recorder is not None:
             trial["video"] = recorder.finish(success=trial["successes"] == trial["attempts"] and trial["attempts"] > 0,
                                              all_removed=trial["objects_removed"] == trial["objects_placed"])

@@ -25,6 +25,9 @@ def register(sub) -> None:
     p.add_argument("--detector-arg", action="append", default=[], metavar="KEY=JSON",
                    help="keyword argument for the detector (repeatable), value parsed as JSON")
     p.add_argument("--no-report", action="store_true")
+    p.add_argument("--attribute-failures", action="store_true",
+                   help="after each failed attempt, search the same scene state with the physics oracle and "
+                        "record whether the cell had a succeeding grasp (slow: up to 10 rehearsals per failure)")
     p.set_defaults(func=run_trials_cmd)
 
     c = sub.add_parser("compare", help="paired comparison of two runs of the same protocol")
@@ -66,7 +69,8 @@ def run_trials_cmd(args) -> int:
         limit = args.trials
     opts = RunOptions(out_dir=args.out, limit=limit, workers=args.workers, backend=args.backend,
                       ray_address=args.address, video=args.video, resume=args.resume,
-                      detector_kwargs=_detector_kwargs(args.detector_arg), report=not args.no_report)
+                      detector_kwargs=_detector_kwargs(args.detector_arg), report=not args.no_report,
+                      attribute_failures=args.attribute_failures)
     summary = run_trials(proto, args.detector, opts)
     line = (f"{summary.get('protocol')} / {summary.get('detector')}: SR {summary['sr']:.1%} "
             f"({summary['successes']}/{summary['attempts']}, 95% CI {summary['sr_ci95'][0]:.1%}-{summary['sr_ci95'][1]:.1%})")

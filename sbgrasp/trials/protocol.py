@@ -33,6 +33,11 @@ class Protocol:
     gripper / attempt: overrides of the cell's settings (field name -> value);
     select: "top" (execute the best grasp) or "top_reachable" (the best grasp the arm can reach,
     from the first ``max_candidates``).
+    Clutter rules: skip_repeated_failures: drop candidates within ``repeat_distance_m`` (grasp
+    centre, metres) and ``repeat_angle_deg`` (hand rotation) of a grasp that already failed on the
+    same scene state (the state changes when an object is removed or moved by more than
+    ``repeat_distance_m``); max_consecutive_failures: end a scene after that many failed attempts
+    in a row (VGN's rule is 2; None: only ``max_attempts`` ends it).
     """
 
     name: str
@@ -52,6 +57,10 @@ class Protocol:
     attempt: dict = field(default_factory=dict)
     select: str = "top_reachable"
     max_candidates: int = 10
+    skip_repeated_failures: bool = False
+    repeat_distance_m: float = 0.01
+    repeat_angle_deg: float = 15.0
+    max_consecutive_failures: int | None = None
     description: str = ""
 
     def __post_init__(self):
@@ -65,6 +74,10 @@ class Protocol:
         for name in ("poses_per_object", "attempts_per_trial", "scenes", "max_attempts", "max_candidates"):
             if int(getattr(self, name)) < 1:
                 raise ProtocolError(f"{name} must be at least 1")
+        if self.max_consecutive_failures is not None and int(self.max_consecutive_failures) < 1:
+            raise ProtocolError("max_consecutive_failures must be at least 1 (or null)")
+        if not (self.repeat_distance_m > 0 and 0 < self.repeat_angle_deg <= 180):
+            raise ProtocolError("repeat_distance_m must be > 0 and repeat_angle_deg in (0, 180]")
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)

@@ -34,6 +34,7 @@ class RunOptions:
     detector_kwargs: dict = field(default_factory=dict)
     progress: bool = True
     report: bool = True
+    attribute_failures: bool = False  # after each failed attempt, ask the physics oracle whether the cell could
 
 
 def environment_config(protocol: Protocol) -> dict:
@@ -77,12 +78,20 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
         "backend": options.backend,
         "workers": options.workers,
         "video": options.video,
+        "attribute_failures": options.attribute_failures,
     }
     done: set[int] = set()
     if options.resume and (out / "config.json").exists():
         old = load_config(out)
-        if old.get("protocol") != config["protocol"] or old.get("detector", {}).get("name") != detector:
+        try:  # runs written before a protocol field existed hold its default
+            old_protocol = Protocol.from_dict(old.get("protocol") or {}).to_dict()
+        except Exception:  # noqa: BLE001 - a malformed or foreign config cannot be resumed either
+            old_protocol = None
+        if old_protocol != config["protocol"] or old.get("detector", {}).get("name") != detector:
             raise ValueError(f"cannot resume {out}: it holds a run of a different protocol or detector")
+        if bool(old.get("attribute_failures", False)) != options.attribute_failures:
+            raise ValueError(f"cannot resume {out}: it was run {'with' if old.get('attribute_failures') else 'without'} "
+                             "--attribute-failures; resume it the same way")
         done = prepare_resume(out)
     elif (out / "attempts.jsonl").exists() and not options.resume:
         raise FileExistsError(f"{out} already holds results; pass --resume to continue it or choose another --out")
@@ -91,7 +100,7 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
         writer.write_config(config)
     todo = [s for s in specs if s.index not in done]
     job = Job(protocol=protocol.to_dict(), detector=detector, detector_kwargs=options.detector_kwargs,
-              video=options.video, video_dir=str(out / "videos"))
+              video=options.video, video_dir=str(out / "videos"), attribute_failures=options.attribute_failures)
     progress = _Progress(len(specs), len(done), protocol.kind, enabled=options.progress)
 
     def on_attempt(row: dict) -> None:

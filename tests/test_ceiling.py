@@ -1,0 +1,197 @@
+"""The cell's ceiling: scene probes (rehearsals in a mirror), the physics oracle, failure
+attribution, disturbance, and the clutter rules against repeated failures."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from sbgrasp.detectors.base import DetectorInput
+from sbgrasp.detectors.oracle import OracleDetector
+from sbgrasp.detectors.physics_oracle import PhysicsOracleDetector, interleave, perturbed
+from sbgrasp.trials.episode import rotation_distance_rad
+from sbgrasp.trials.protocol import Protocol, ProtocolError
+
+
+def _state(env) -> np.ndarray:
+    """Every object's base pose and every robot joint position, as one vector."""
+    pb = env.cell.world.pb
+    parts = [np.concatenate(pb.getBasePositionAndOrientation(b)) for b in env.scene.body_ids]
+    robot = env.cell.robot_id
+    parts.append(np.array([s[0] for s in pb.getJointStates(robot, list(range(pb.getNumJoints(robot))))]))
+    return np.concatenate(parts)
+
+
+def _inp(env, obs, attempt=0, probe=None):
+    lo, hi = env.workspace_box()
+    return DetectorInput.from_observation(obs, workspace_min_m=lo, workspace_max_m=hi, trial=0, attempt=attempt,
+                                          privileged=env.privileged_objects(), probe=probe)
+
+
+def _run(probe_first: bool):
+    from sbgrasp.envs.grasp_env import IsolatedGraspEnv
+
+    env = IsolatedGraspEnv(objects=["large_marker"], with_segmentation=True)
+    try:
+        obs, _ = env.reset(seed=5, options={"object": "large_marker", "pose_index": 0})
+        grasps = OracleDetector().detect(_inp(env, obs))
+        tried = None
+        if probe_first:
+            probe = env.probe()
+            tried = [probe.try_action(g).outcome for g in grasps[:2]]
+            assert probe.simulated == 2 and probe.wall_s > 0
+        obs, reward, terminated, truncated, info = env.step(grasps[0])
+        return info["outcome"], _state(env), obs["depth"], tried
+    finally:
+        env.close()
+
+
+def test_probe_leaves_the_real_scene_bit_identical():
+    outcome_a, state_a, depth_a, _ = _run(probe_first=False)
+    outcome_b, state_b, depth_b, tried = _run(probe_first=True)
+    assert outcome_a == outcome_b
+    assert np.array_equal(state_a, state_b)  # bit for bit, not approximately
+    assert np.array_equal(depth_a, depth_b)
+    assert tried[0] == outcome_a  # the mirror predicted this attempt
+
+
+def test_probe_is_stale_after_the_next_probe():
+    from sbgrasp.envs.grasp_env import IsolatedGraspEnv
+
+    env = IsolatedGraspEnv(objects=["dice"])
+    try:
+        obs, _ = env.reset(seed=1)
+        first = env.probe()
+        env.probe()
+        with pytest.raises(RuntimeError, match="stale"):
+            first.try_action(np.r_[1.0, 0.05, 0.02, 0.02, np.eye(3).ravel(), 0.0, 0.0, 0.5, -1.0])
+    finally:
+        env.close()
+
+
+def test_perturbed_shifts_along_closing_axis_and_twists_about_approach():
+    row = np.zeros(17)
+    row[4:13] = np.eye(3).ravel()
+    row[13:16] = (0.1, 0.2, 0.3)
+    out = perturbed(row, 0.004, np.deg2rad(10))
+    assert np.allclose(out[13:16], (0.1, 0.204, 0.3))
+    R = out[4:13].reshape(3, 3)
+    assert np.allclose(R[:, 0], (1, 0, 0))  # the approach is kept
+    assert np.isclose(np.degrees(rotation_distance_rad(np.eye(3), R)), 10.0)
+    assert np.allclose(R @ R.T, np.eye(3))
+
+
+def test_rotation_distance_treats_swapped_fingers_as_the_same_grasp():
+    R = np.eye(3)
+    assert rotation_distance_rad(R, R @ np.diag([1.0, -1.0, -1.0])) < 1e-9
+    Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    assert np.isclose(rotation_distance_rad(R, Rz), np.pi / 2)
+
+
+def test_interleave_alternates_by_rank():
+    a = np.arange(3)[:, None] * np.ones((1, 17))
+    b = (10 + np.arange(1))[:, None] * np.ones((1, 17))
+    assert list(interleave(a, b)[:, 0]) == [0, 10, 1, 2]
+    assert interleave(np.zeros((0, 17))).shape == (0, 17)
+
+
+def test_physics_oracle_needs_a_probe():
+    det = PhysicsOracleDetector()
+    inp = DetectorInput(depth_m=np.zeros((4, 4), np.float32), intrinsics=np.eye(3), T_world_cam=np.eye(4))
+    with pytest.raises(ValueError, match="probe"):
+        det.detect(inp)
+
+
+def test_protocol_rules_are_validated_and_recorded():
+    p = Protocol(name="x", kind="clutter", skip_repeated_failures=True, max_consecutive_failures=2)
+    d = p.to_dict()
+    assert d["skip_repeated_failures"] is True and d["max_consecutive_failures"] == 2
+    assert d["repeat_distance_m"] == 0.01 and d["repeat_angle_deg"] == 15.0
+    assert Protocol.from_dict({k: v for k, v in d.items() if k not in ("repeat_distance_m",)}).repeat_distance_m == 0.01
+    with pytest.raises(ProtocolError):
+        Protocol(name="x", kind="clutter", max_consecutive_failures=0)
+    with pytest.raises(ProtocolError):
+        Protocol(name="x", kind="clutter", repeat_angle_deg=0.0)
+
+
+class _SameGraspDetector:
+    """Always proposes one fixed world-frame grasp far above the table (it closes on nothing)."""
+
+    name = "same-grasp"
+    privileged = False
+
+    def detect(self, inp):
+        R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # approach straight down
+        row = np.zeros(17)
+        row[0], row[1], row[2], row[3] = 1.0, 0.05, 0.02, 0.02
+        row[4:13] = R.ravel()
+        row[13:16] = (0.5, 0.0, 0.25)
+        row[16] = -1
+        rows = [row]
+        twisted = row.copy()
+        twisted[13] += 0.03  # a second, distinct candidate 3 cm away
+        twisted[0] = 0.5
+        rows.append(twisted)
+        from sbgrasp.grasp import transform_grasp_array
+
+        return transform_grasp_array(np.stack(rows), np.linalg.inv(inp.T_world_cam))
+
+
+def _clutter_protocol(**kw):
+    return Protocol(name="rules", kind="clutter", seed=3, scenes=1, num_objects=(2, 2), max_attempts=4,
+                    objects=("dice", "sponge"), select="top", **kw)
+
+
+def _run_rules(tmp_path, name, **kw):
+    from sbgrasp.trials.episode import make_env, run_trial
+    from sbgrasp.trials.protocol import trial_list
+
+    proto = _clutter_protocol(**kw)
+    env = make_env(proto)
+    try:
+        spec = trial_list(proto, env.unwrapped.builder.catalogue)[0]
+        rows, trial = run_trial(env, _SameGraspDetector(), proto, spec)
+    finally:
+        env.close()
+    return rows, trial
+
+
+def test_repeated_failures_are_skipped_and_consecutive_failures_end_a_scene(tmp_path):
+    rows, trial = _run_rules(tmp_path, "plain")
+    assert [r["outcome"] for r in rows] == ["empty"] * 4  # the same grasp, four times
+    assert trial["end_reason"] == "max_attempts"
+    assert all(r["max_disturbance_m"] < 0.01 and r["objects_moved"] == 0 for r in rows)
+
+    rows, trial = _run_rules(tmp_path, "skip", skip_repeated_failures=True)
+    assert [r["outcome"] for r in rows] == ["empty", "empty", "no_grasp"]
+    assert rows[1]["skipped_repeats"] == 1 and rows[2]["skipped_repeats"] == 2
+    assert rows[2]["detail"] == "every candidate repeats a failed grasp"
+    assert trial["end_reason"] == "no_grasp"
+    grasps = [np.array(r["grasp"]) for r in rows[:2]]
+    assert np.linalg.norm(grasps[0][13:16] - grasps[1][13:16]) > 0.02  # the second try was the other grasp
+
+    rows, trial = _run_rules(tmp_path, "stop", max_consecutive_failures=2)
+    assert len(rows) == 2 and trial["end_reason"] == "consecutive_failures"
+
+
+@pytest.mark.slow
+def test_physics_oracle_run_records_rehearsals_and_attribution(tmp_path):
+    from sbgrasp.trials.runner import RunOptions, run_trials
+
+    proto = Protocol(name="iso", kind="isolated", seed=11, objects=("dice", "large_marker"), poses_per_object=1)
+    s = run_trials(proto, "physics-oracle", RunOptions(out_dir=str(tmp_path / "po"), progress=False))
+    assert s["successes"] == 2
+    rows = [json.loads(l) for l in (tmp_path / "po" / "attempts.jsonl").read_text().splitlines()]
+    for r in rows:
+        st = r["detector_stats"]
+        assert st["rehearsals"] >= 1 and st["confirmed"] >= 1 and st["wall_s"] > 0
+    # attribution: an antipodal failure is split into "detector" / "cell"
+    s = run_trials(proto, "antipodal", RunOptions(out_dir=str(tmp_path / "ap"), progress=False,
+                                                  attribute_failures=True))
+    rows = [json.loads(l) for l in (tmp_path / "ap" / "attempts.jsonl").read_text().splitlines()]
+    for r in rows:
+        assert ("attribution" in r) == (not r["success"])
+        if not r["success"]:
+            assert r["attribution"] in ("detector", "cell") and r["attribution_rehearsals"] >= 1
