@@ -12,7 +12,8 @@ import numpy as np
 class PrivilegedObject:
     """Ground truth about one object, given only to privileged detectors (the oracle).
 
-    T_world_obj: 4x4 pose of the object frame; mesh_path: its visual mesh (object frame, metres).
+    T_world_obj: 4x4 pose of the object frame; mesh_path: its visual mesh (object frame, metres);
+    mass_kg: its mass (0 where unknown).
     """
 
     name: str
@@ -20,6 +21,7 @@ class PrivilegedObject:
     T_world_obj: np.ndarray
     mesh_path: str
     scale_class: str = ""
+    mass_kg: float = 0.0
 
 
 @dataclass

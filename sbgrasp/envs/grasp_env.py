@@ -258,7 +258,8 @@ class GraspEnv(gym.Env):
             info = self.builder.catalogue.get(o.name)
             out.append(PrivilegedObject(name=o.name, body_id=o.body_id,
                                         T_world_obj=self.cell.world.body_pose_matrix(o.body_id),
-                                        mesh_path=str(info.visual_mesh_path), scale_class=info.scale_class))
+                                        mesh_path=str(info.visual_mesh_path), scale_class=info.scale_class,
+                                        mass_kg=float(info.mass_kg)))
         return out
 
     def to_world(self, action) -> Grasp:

@@ -19,10 +19,16 @@ from sbgrasp.sim.world import World
 
 @dataclass(frozen=True)
 class GripperConfig:
-    """grip_force_n: closing force of the driven finger; close_speed_m_s: finger speed when
-    closing (each finger); open_speed_m_s: when opening; gear_max_force_n: strength of the coupling."""
+    """grip_force_n: holding force of the driven finger (newtons); contact_force_n: the force while
+    the jaws close onto the object (None: grip_force_n throughout), raised to grip_force_n over
+    force_ramp_s once the fingers stop; close_speed_m_s: finger speed when closing (each finger);
+    open_speed_m_s: when opening; gear_max_force_n: strength of the coupling."""
 
-    grip_force_n: float = 40.0
+    # 80 N (was 40 N; the real range is 40-160 N): measured with benchmarks/bench_clutter_grip.py and
+    # bench_grip.py (README, "The cell's ceiling"): slips of heavy objects fall, small parts still hold
+    grip_force_n: float = 80.0
+    contact_force_n: float | None = None
+    force_ramp_s: float = 0.1
     close_speed_m_s: float = 0.1
     open_speed_m_s: float = 0.2
     gear_max_force_n: float = 200.0
@@ -69,17 +75,22 @@ class Gripper:
         self.pb.setJointMotorControl2(self.body_id, self.right, self.pb.POSITION_CONTROL, targetPosition=each,
                                       force=self.config.grip_force_n * 2, maxVelocity=self.config.open_speed_m_s)
 
-    def command_close(self) -> None:
-        """Close with force control: the left finger pushes with grip_force_n, the right follows the gear."""
+    def command_close(self, force_n: float | None = None) -> None:
+        """Close with force control: the left finger pushes with ``force_n`` (default grip_force_n),
+        the right follows the gear."""
         self._mode = "close"
+        self._close_force = float(self.config.grip_force_n if force_n is None else force_n)
         self.pb.setJointMotorControl2(self.body_id, self.left, self.pb.VELOCITY_CONTROL,
-                                      targetVelocity=-self.config.close_speed_m_s, force=self.config.grip_force_n)
+                                      targetVelocity=-self.config.close_speed_m_s, force=self._close_force)
         self.pb.setJointMotorControl2(self.body_id, self.right, self.pb.VELOCITY_CONTROL,
                                       targetVelocity=-self.config.close_speed_m_s, force=0.0)
 
     def close(self, max_time_s: float = 0.7) -> float:
-        """Close until the fingers stop (or ``max_time_s``); returns simulated seconds used."""
-        self.command_close()
+        """Close until the fingers stop (or ``max_time_s``), at contact_force_n when set, then raise
+        the force to grip_force_n over force_ramp_s; returns simulated seconds used."""
+        cfg = self.config
+        contact = cfg.grip_force_n if cfg.contact_force_n is None else cfg.contact_force_n
+        self.command_close(contact)
         used, dt = 0.0, self.world.physics.dt_s
         chunk = self.world.steps_for(0.02)
         last = self.opening()
@@ -90,6 +101,12 @@ class Gripper:
             if abs(now - last) < 1e-4 and used > 0.06:
                 break
             last = now
+        if contact != cfg.grip_force_n:
+            n = max(1, int(round(cfg.force_ramp_s / (chunk * dt))))
+            for k in range(1, n + 1):
+                self.command_close(contact + (cfg.grip_force_n - contact) * k / n)
+                self.world.step(chunk)
+                used += chunk * dt
         return used
 
     def open_to(self, width_m: float, max_time_s: float = 0.5) -> float:
@@ -106,7 +123,7 @@ class Gripper:
     def reapply_command(self) -> None:
         """Issue the last open / close command again (motor targets are not part of a saved state)."""
         if self._mode == "close":
-            self.command_close()
+            self.command_close(getattr(self, "_close_force", None))
         else:
             self.command_open(2 * self._target_each)
 
