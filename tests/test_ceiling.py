@@ -195,3 +195,39 @@ def test_physics_oracle_run_records_rehearsals_and_attribution(tmp_path):
         assert ("attribution" in r) == (not r["success"])
         if not r["success"]:
             assert r["attribution"] in ("detector", "cell") and r["attribution_rehearsals"] >= 1
+
+
+def test_summary_counts_attribution_disturbance_and_end_reasons(tmp_path):
+    from sbgrasp.trials.report import write_report
+    from sbgrasp.trials.results import write_synthetic_run
+    from sbgrasp.trials.summary import summarize
+
+    run = write_synthetic_run(tmp_path / "run", kind="clutter", n_trials=4, seed=1)
+    path = run / "attempts.jsonl"
+    rows = [json.loads(l) for l in path.read_text().splitlines()]
+    failures = [r for r in rows if not r["success"]]
+    assert failures
+    for i, r in enumerate(rows):
+        r["grasp"] = r.get("grasp") or [0.0] * 17
+        r["max_disturbance_m"] = 0.02 if i == 0 else 0.001
+        r["objects_moved"] = 1 if i == 0 else 0
+        if not r["success"]:
+            r["attribution"] = "cell" if r is failures[0] else "detector"
+            r["attribution_rehearsals"] = 3
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    trials_path = run / "trials.jsonl"
+    trials = [json.loads(l) for l in trials_path.read_text().splitlines()]
+    for t in trials:
+        t["end_reason"] = "cleared" if t["trial"] % 2 else "max_attempts"
+    trials_path.write_text("".join(json.dumps(t) + "\n" for t in trials))
+    s = summarize(run)
+    fa = s["failure_attribution"]
+    assert fa["failures_attributed"] == len(failures) and fa["cell"] == 1 and fa["detector"] == len(failures) - 1
+    assert sum(d["cell"] + d["detector"] for d in fa["per_outcome"].values()) == len(failures)
+    assert fa["rehearsals"] == 3 * len(failures)
+    d = s["disturbance"]
+    assert d["attempts_measured"] == len(rows) and d["attempts_moving_others"] == 1 and d["objects_moved"] == 1
+    assert s["end_reasons"] == {"cleared": 2, "max_attempts": 2}
+    md, _ = write_report(run)
+    text = md.read_text()
+    assert "Failure attribution" in text and "Disturbance" in text

@@ -391,6 +391,36 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
     if "outcomes" in plots:
         blocks.append(("img", "outcomes", plots["outcomes"]))
 
+    attribution = summary.get("failure_attribution")
+    if attribution:
+        blocks.append(("h2", "Failure attribution"))
+        blocks.append(("p", "After each failed attempt the physics oracle searched the same scene state (a mirror "
+                            "of the simulation): \"detector\" = it found a grasp that succeeds there (the "
+                            "detector's choice failed), \"cell\" = it found none within its budget "
+                            f"({attribution['rehearsals']} rehearsals in all)."))
+        rows_a = [[o, str(d["detector"]), str(d["cell"])] for o, d in attribution["per_outcome"].items()]
+        rows_a.append(["all failures", str(attribution["detector"]), str(attribution["cell"])])
+        blocks.append(("table", ["outcome", "detector's choice", "the cell could not"], rows_a))
+
+    dist = summary.get("disturbance") or {}
+    if dist.get("attempts_measured"):
+        blocks.append(("h2", "Disturbance"))
+        blocks.append(("p", f"{dist['attempts_moving_others']} of {dist['attempts_measured']} attempts "
+                            f"({_pct(dist['moving_others_rate'])}) moved another object by more than "
+                            f"{dist['moved_threshold_m'] * 100:.0f} cm ({dist['objects_moved']} object moves); "
+                            f"mean largest displacement {dist['mean_max_disturbance_m'] * 1000:.1f} mm; "
+                            f"{dist['objects_fallen']} object(s) left the table."))
+    extras = []
+    if summary.get("end_reasons"):
+        extras.append("scenes ended by: " + ", ".join(f"{k} {v}" for k, v in summary["end_reasons"].items()))
+    if summary.get("skipped_repeats"):
+        extras.append(f"{summary['skipped_repeats']} candidate(s) skipped as repeats of a failed grasp")
+    if summary.get("rehearsals"):
+        r = summary["rehearsals"]
+        extras.append(f"{r['total']} rehearsals ({r['mean_per_attempt']:.1f} per attempt, at most {r['max_per_attempt']})")
+    if extras:
+        blocks.append(("p", "; ".join(extras) + "."))
+
     blocks.append(("h2", "Scale classes"))
     per_cls = summary.get("per_scale_class") or {}
     if per_cls:

@@ -202,8 +202,61 @@ def summarize(run: RunData | str | os.PathLike) -> dict:
             d["sr"] = _rate(d["successes"], d["attempts"])
         out["per_pose"] = {k: per_pose[k] for k in sorted(per_pose, key=lambda s: (not s.isdigit(), int(s) if s.isdigit() else 0, s))}
 
+    out["disturbance"] = _disturbance(attempts)
+    attribution = _attribution(attempts)
+    if attribution is not None:
+        out["failure_attribution"] = attribution
+    rehearsals = [a["detector_stats"]["rehearsals"] for a in attempts
+                  if isinstance(a.get("detector_stats"), dict) and "rehearsals" in a["detector_stats"]]
+    if rehearsals:
+        out["rehearsals"] = {"total": int(sum(rehearsals)), "mean_per_attempt": sum(rehearsals) / len(rehearsals),
+                             "max_per_attempt": int(max(rehearsals))}
+    ends = Counter(t.get("end_reason") for t in done if t.get("end_reason"))
+    if ends:
+        out["end_reasons"] = dict(sorted(ends.items()))
+    out["skipped_repeats"] = int(sum(_num(a.get("skipped_repeats")) for a in attempts))
     out["timing"] = _timing(attempts, done)
     return json_safe(out)
+
+
+DISTURBANCE_MOVED_M = 0.01
+
+
+def _disturbance(attempts: list[dict]) -> dict:
+    """How attempts disturb what they do not lift (rows from runs before this was recorded count as unknown)."""
+    known = [a for a in attempts if "max_disturbance_m" in a and a.get("grasp") is not None]
+    fallen = sum(len(a.get("fallen") or []) for a in attempts)
+    if not known:
+        return {"attempts_measured": 0, "objects_fallen": fallen}
+    moved = [a for a in known if _num(a.get("max_disturbance_m")) > DISTURBANCE_MOVED_M]
+    return {
+        "attempts_measured": len(known),
+        "attempts_moving_others": len(moved),
+        "moving_others_rate": len(moved) / len(known),
+        "moved_threshold_m": DISTURBANCE_MOVED_M,
+        "mean_max_disturbance_m": sum(_num(a.get("max_disturbance_m")) for a in known) / len(known),
+        "objects_moved": int(sum(_num(a.get("objects_moved")) for a in known)),
+        "objects_fallen": fallen,
+    }
+
+
+def _attribution(attempts: list[dict]) -> dict | None:
+    """Failures split by whether the physics oracle found a succeeding grasp on the same state,
+    overall and per outcome code (None when the run did not attribute failures)."""
+    rows = [a for a in attempts if not a.get("success") and a.get("attribution") in ("detector", "cell")]
+    if not rows:
+        return None
+    per_outcome: dict = {}
+    for a in rows:
+        d = per_outcome.setdefault(str(a.get("outcome")), {"detector": 0, "cell": 0})
+        d[a["attribution"]] += 1
+    return {
+        "failures_attributed": len(rows),
+        "detector": sum(1 for a in rows if a["attribution"] == "detector"),
+        "cell": sum(1 for a in rows if a["attribution"] == "cell"),
+        "per_outcome": dict(sorted(per_outcome.items())),
+        "rehearsals": int(sum(_num(a.get("attribution_rehearsals")) for a in rows)),
+    }
 
 
 def _cluster_ci(num: list, den: list) -> list | None:
