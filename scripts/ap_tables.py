@@ -76,7 +76,7 @@ def tables(rows: list[tuple[str, dict]], notes: dict[str, str]) -> str:
 
 
 def pair_rows(reports: dict, pairs: list[str]) -> list[str]:
-    from sbgrasp.bench.check import sign_flip_p
+    from sbgrasp.trials.stats import sign_flip_p
 
     lines = ["", "## Paired differences (all test frames, B - A; two-sided sign-flip p)", "",
              "| B vs A | AP | AP_S | AP_M | AP_L |", "|---|---|---|---|---|"]
@@ -91,7 +91,7 @@ def pair_rows(reports: dict, pairs: list[str]) -> list[str]:
         cells = []
         for fig in ("AP", "AP_S", "AP_M", "AP_L"):
             d = [fb[k][fig] - fa[k][fig] for k in keys]
-            p = min(1.0, 2 * min(sign_flip_p(d), sign_flip_p([-x for x in d])))
+            p = sign_flip_p(d, alternative="two-sided")
             cells.append(f"{sum(d) / len(d):+.1f} (p {p:.3f})")
         lines.append(f"| {b} vs {a} | " + " | ".join(cells) + " |")
     return lines

@@ -190,3 +190,46 @@ def test_two_proportion_test_z():
     assert two_proportion_test(5, 5, 5, 5, method="z") == 1.0
     with pytest.raises(ValueError):
         two_proportion_test(1, 2, 1, 2, method="bogus")
+
+
+def test_paired_ratio_permutation_exact_small_case():
+    from sbgrasp.trials.stats import paired_ratio_permutation_p
+
+    # 3 scenes, B worse on every one: only the observed labelling (and none other) is as low -> 1/8
+    p = paired_ratio_permutation_p([4, 4, 4], [5, 5, 5], [1, 1, 1], [5, 5, 5], "less")
+    assert p == pytest.approx(1 / 8)
+    assert paired_ratio_permutation_p([4, 4, 4], [5, 5, 5], [1, 1, 1], [5, 5, 5], "greater") == 1.0
+    # identical runs: no evidence either way
+    assert paired_ratio_permutation_p([2, 3], [4, 4], [2, 3], [4, 4], "less") == 1.0
+    with pytest.raises(ValueError):
+        paired_ratio_permutation_p([1], [2], [1, 2], [2, 2])
+
+
+def test_paired_ratio_permutation_is_calibrated_under_the_null():
+    from sbgrasp.trials.stats import paired_ratio_permutation_p
+
+    rng = np.random.default_rng(3)
+    ps = []
+    for _ in range(200):
+        den = rng.integers(3, 9, size=10)
+        rate = rng.uniform(0.2, 0.9, size=10)  # scenes differ, the runs do not
+        ps.append(paired_ratio_permutation_p(rng.binomial(den, rate), den, rng.binomial(den, rate), den, "less"))
+    assert 0.02 <= np.mean(np.array(ps) < 0.05) <= 0.10
+
+
+def test_holm_adjust_known_values():
+    from sbgrasp.trials.stats import holm_adjust
+
+    adj = holm_adjust([0.01, 0.04, 0.03, None])
+    assert adj[3] is None
+    assert adj[0] == pytest.approx(0.03) and adj[2] == pytest.approx(0.06) and adj[1] == pytest.approx(0.06)
+    assert holm_adjust([0.5, 0.9]) == pytest.approx([1.0, 1.0])
+
+
+def test_bootstrap_interval_and_p_agree():
+    rng = np.random.default_rng(0)
+    for shift in (0.0, 0.05, 0.1, 0.2, 0.4):
+        a = rng.normal(0, 0.5, 40)
+        b = a + shift + rng.normal(0, 0.5, 40)
+        _, lo, hi, p = paired_bootstrap(a, b, seed=1)
+        assert (lo > 0 or hi < 0) == (p < 0.05)

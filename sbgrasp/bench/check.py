@@ -1,11 +1,15 @@
 """Regression check: measured figures against a stored reference.
 
 Quality: a drop in SR or SCR fails only when it is statistically significant at the suite's
-sample size (level ``alpha``): isolated SR is paired trial by trial (same seeds) with a
-one-sided exact McNemar test; clutter SR and SCR use a one-sided Fisher exact test on pooled
-attempts / objects; AP, AP_S, AP_M and AP_L are paired frame by frame (same test frames) with a
-one-sided sign-flip permutation test on the per-frame differences. Speed: each probe's time is divided by the reference workload timed in the
-same run; it fails when that ratio exceeds the reference ratio x (1 + speed_tolerance).
+sample size: isolated SR is paired trial by trial (same seeds) with a one-sided exact McNemar
+test; clutter SR and SCR are paired scene by scene (same seeds) with a one-sided permutation
+test of the pooled ratio that swaps the two runs within scenes (attempts of one scene are not
+independent, so pooled tests such as Fisher's overstate the evidence); AP, AP_S, AP_M and AP_L
+are paired frame by frame (same test frames) with a one-sided sign-flip permutation test. The
+suite's p-values are adjusted together with Holm's method, so the chance that an unchanged
+detector fails any test of the suite stays below ``alpha`` (the ``ci`` suite runs about 30).
+Speed: each probe's time is divided by the reference workload timed in the same run; it fails
+when that ratio exceeds the reference ratio x (1 + speed_tolerance).
 """
 
 from __future__ import annotations
@@ -14,9 +18,13 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from scipy.stats import binomtest
-
-from sbgrasp.trials.stats import two_proportion_test
+from sbgrasp.trials.stats import (
+    holm_adjust,
+    mcnemar_one_sided,
+    paired_ratio_permutation_p,
+    sign_flip_p,
+    two_proportion_test,
+)
 
 
 @dataclass
@@ -30,14 +38,6 @@ class Verdict:
     note: str = ""
 
 
-def mcnemar_one_sided(b: int, c: int) -> float:
-    """P(at least b of the b + c discordant pairs go against the new run | no change)."""
-    n = b + c
-    if n == 0:
-        return 1.0
-    return float(binomtest(b, n, 0.5, alternative="greater").pvalue)
-
-
 def _paired_isolated(ref: dict, new: dict):
     r = {t["seed"]: t for t in ref.get("per_trial", [])}
     n = {t["seed"]: t for t in new.get("per_trial", [])}
@@ -47,6 +47,16 @@ def _paired_isolated(ref: dict, new: dict):
     b = sum(1 for s in common if r[s]["successes"] > 0 and n[s]["successes"] == 0)
     c = sum(1 for s in common if r[s]["successes"] == 0 and n[s]["successes"] > 0)
     return b, c, len(common)
+
+
+def _paired_scenes(ref: dict, new: dict):
+    """The per-scene rows of both runs on the scenes (seeds) they share, in seed order, or None."""
+    r = {t["seed"]: t for t in ref.get("per_trial", []) if "placed" in t}
+    n = {t["seed"]: t for t in new.get("per_trial", []) if "placed" in t}
+    common = sorted(set(r) & set(n))
+    if not common or len(common) < max(len(r), len(n)) // 2:
+        return None
+    return [r[s] for s in common], [n[s] for s in common]
 
 
 def check_quality(ref: dict, new: dict, alpha: float) -> list[Verdict]:
@@ -63,13 +73,30 @@ def check_quality(ref: dict, new: dict, alpha: float) -> list[Verdict]:
             p = mcnemar_one_sided(b, c)
             note = f"paired on {npairs} trials: {b} lost, {c} gained (exact McNemar, one-sided)"
         else:
-            p = two_proportion_test(rq["successes"], rq["attempts"], nq["successes"], nq["attempts"], "less")
-            note = f"{nq['successes']}/{nq['attempts']} vs {rq['successes']}/{rq['attempts']} (Fisher, one-sided)"
+            scenes = _paired_scenes(rq, nq)
+            if scenes is not None:
+                r, n = scenes
+                p = paired_ratio_permutation_p([t["successes"] for t in r], [t["attempts"] for t in r],
+                                               [t["successes"] for t in n], [t["attempts"] for t in n], "less")
+                note = (f"{nq['successes']}/{nq['attempts']} vs {rq['successes']}/{rq['attempts']}, paired on "
+                        f"{len(r)} scenes (scene-swap permutation, one-sided)")
+            else:  # no common scenes (a reference from another protocol): unpaired, pooled
+                p = two_proportion_test(rq["successes"], rq["attempts"], nq["successes"], nq["attempts"], "less")
+                note = f"{nq['successes']}/{nq['attempts']} vs {rq['successes']}/{rq['attempts']} (unpaired Fisher, one-sided)"
         out.append(_verdict(f"{fid}.sr", rq.get("sr"), nq.get("sr"), p, alpha, note))
         if rq.get("kind") == "clutter" and rq.get("objects_placed"):
-            p = two_proportion_test(rq["objects_removed"], rq["objects_placed"], nq.get("objects_removed", 0),
-                                    nq.get("objects_placed", 0), "less")
-            note = f"{nq.get('objects_removed')}/{nq.get('objects_placed')} vs {rq['objects_removed']}/{rq['objects_placed']} objects"
+            scenes = _paired_scenes(rq, nq)
+            if scenes is not None:
+                r, n = scenes
+                p = paired_ratio_permutation_p([t["removed"] for t in r], [t["placed"] for t in r],
+                                               [t["removed"] for t in n], [t["placed"] for t in n], "less")
+                how = f"paired on {len(r)} scenes (scene-swap permutation, one-sided)"
+            else:
+                p = two_proportion_test(rq["objects_removed"], rq["objects_placed"], nq.get("objects_removed", 0),
+                                        nq.get("objects_placed", 0), "less")
+                how = "unpaired Fisher, one-sided"
+            note = (f"{nq.get('objects_removed')}/{nq.get('objects_placed')} vs {rq['objects_removed']}/"
+                    f"{rq['objects_placed']} objects, {how}")
             out.append(_verdict(f"{fid}.scr", rq.get("scr"), nq.get("scr"), p, alpha, note))
         if nq.get("trials_errored"):
             out.append(Verdict(f"{fid}.errors", 0, nq["trials_errored"], None, None, "FAIL",
@@ -80,26 +107,6 @@ def check_quality(ref: dict, new: dict, alpha: float) -> list[Verdict]:
 
 
 AP_FIGURES = ("AP", "AP_S", "AP_M", "AP_L")
-
-
-def sign_flip_p(diffs, n_resamples: int = 20000, seed: int = 0) -> float:
-    """One-sided p of a paired mean drop: P(mean of randomly signed |d| <= mean d) under no change.
-
-    Exact enumeration up to 16 non-zero differences, else ``n_resamples`` seeded sign draws.
-    """
-    import numpy as np
-
-    d = np.asarray([x for x in diffs if x != 0.0], dtype=np.float64)
-    if len(d) == 0:
-        return 1.0
-    obs = d.sum()
-    a = np.abs(d)
-    if len(d) <= 16:
-        signs = ((np.arange(2 ** len(d))[:, None] >> np.arange(len(d))) & 1) * 2 - 1
-    else:
-        signs = np.random.default_rng(seed).choice([-1, 1], size=(n_resamples, len(d)))
-    sums = signs @ a
-    return float(np.mean(sums <= obs + 1e-9))
 
 
 def check_ap(ref: dict, new: dict, alpha: float) -> list[Verdict]:
@@ -157,9 +164,24 @@ def check_speed(ref: dict, new: dict, tolerance: float) -> list[Verdict]:
     return out
 
 
+def holm_verdicts(verdicts: list[Verdict], alpha: float) -> list[Verdict]:
+    """Replace each tested verdict's p by its Holm-adjusted p over the whole list and re-judge it."""
+    adjusted = holm_adjust([v.p_value for v in verdicts])
+    m = sum(p is not None for p in adjusted)
+    out = []
+    for v, p_adj in zip(verdicts, adjusted):
+        if p_adj is None or v.difference is None:
+            out.append(v)
+            continue
+        bad = v.difference < 0 and p_adj < alpha
+        out.append(Verdict(v.figure, v.reference, v.measured, v.difference, p_adj, "FAIL" if bad else "pass",
+                           f"{v.note}; Holm-adjusted over {m} tests (raw p {v.p_value:.3g})"))
+    return out
+
+
 def check(figures: dict, reference: dict, alpha: float = 0.05, speed_tolerance: float = 0.5) -> list[Verdict]:
-    return (check_quality(reference, figures, alpha) + check_ap(reference, figures, alpha)
-            + check_speed(reference, figures, speed_tolerance))
+    tested = holm_verdicts(check_quality(reference, figures, alpha) + check_ap(reference, figures, alpha), alpha)
+    return tested + check_speed(reference, figures, speed_tolerance)
 
 
 def format_table(verdicts: list[Verdict]) -> str:

@@ -1,4 +1,10 @@
-"""Statistics for grasp trials: proportion intervals, paired tests, bootstrap (numpy; scipy only for Fisher).
+"""Every statistic sbgrasp reports: proportion intervals, paired tests, bootstrap, multiple testing.
+
+scipy provides what it has (Wilson interval and exact binomial / McNemar tests through
+``binomtest``, Fisher's test, sign-flip permutation tests through ``permutation_test``); this
+module adds what it lacks: paired bootstraps of pooled ratios over clusters (scenes), the
+paired scene-swap permutation test of a pooled ratio, and Holm's step-down adjustment.
+A bootstrap interval and its p-value always come from the same resamples (percentile method).
 
 Conventions: a *difference* is always ``B - A`` (B is the run being judged
 against A, e.g. the full detector against the baseline). Bootstrap functions
@@ -24,6 +30,10 @@ __all__ = [
     "paired_bootstrap_ratio",
     "bootstrap_ratio_ci",
     "two_proportion_test",
+    "mcnemar_one_sided",
+    "sign_flip_p",
+    "paired_ratio_permutation_p",
+    "holm_adjust",
 ]
 
 
@@ -45,16 +55,14 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
     successes, n = int(successes), int(n)
     if n < 0 or successes < 0 or successes > n:
         raise ValueError(f"need 0 <= successes <= n, got successes={successes}, n={n}")
+    _z(confidence)  # validates
     if n == 0:
         return (0.0, 1.0)
-    z = _z(confidence)
-    p = successes / n
-    z2 = z * z
-    denom = 1.0 + z2 / n
-    centre = (p + z2 / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / denom
-    lo = 0.0 if successes == 0 else max(0.0, centre - half)
-    hi = 1.0 if successes == n else min(1.0, centre + half)
+    from scipy.stats import binomtest
+
+    ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="wilson")
+    lo = 0.0 if successes == 0 else max(0.0, float(ci.low))
+    hi = 1.0 if successes == n else min(1.0, float(ci.high))
     return (lo, hi)
 
 
@@ -69,11 +77,90 @@ def mcnemar_exact(b: int, c: int) -> float:
     b, c = int(b), int(c)
     if b < 0 or c < 0:
         raise ValueError(f"discordant counts must be >= 0, got b={b}, c={c}")
-    n = b + c
-    if n == 0:
+    if b + c == 0:
         return 1.0
-    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1))  # exact integer arithmetic
-    return float(min(1.0, 2 * tail / 2**n))
+    from scipy.stats import binomtest
+
+    return float(binomtest(b, b + c, 0.5).pvalue)
+
+
+def mcnemar_one_sided(b: int, c: int) -> float:
+    """One-sided exact McNemar: P(at least ``b`` of the ``b + c`` discordant pairs go against B | no change).
+    ``b``: A succeeded, B failed; ``c``: A failed, B succeeded. 1.0 without discordant pairs."""
+    b, c = int(b), int(c)
+    if b + c == 0:
+        return 1.0
+    from scipy.stats import binomtest
+
+    return float(binomtest(b, b + c, 0.5, alternative="greater").pvalue)
+
+
+def sign_flip_p(diffs, alternative: str = "less", n_resamples: int = 20000, seed: int = 0) -> float:
+    """Paired sign-flip permutation test of the mean of per-unit differences ``diffs`` (B - A).
+
+    ``alternative="less"``: H1 "B is lower"; "greater"; "two-sided". Exact (every sign pattern)
+    up to 2^14 patterns, else ``n_resamples`` seeded random patterns (scipy's permutation_test).
+    Zero differences carry no information and are dropped; none left gives 1.0.
+    """
+    from scipy.stats import permutation_test
+
+    d = np.asarray([x for x in diffs if x != 0.0], dtype=np.float64)
+    if len(d) == 0:
+        return 1.0
+    res = permutation_test((d,), lambda x, axis=-1: np.mean(x, axis=axis), permutation_type="samples",
+                           alternative=alternative, n_resamples=max(n_resamples, 2 ** min(len(d), 14)),
+                           random_state=seed, vectorized=True)
+    return float(min(1.0, res.pvalue))
+
+
+def paired_ratio_permutation_p(num_a, den_a, num_b, den_b, alternative: str = "less",
+                               n_resamples: int = 20000, seed: int = 0) -> float:
+    """Paired permutation test of a pooled ratio (SR = successes / attempts, SCR = removed / placed)
+    over units seen by both runs (clutter scenes): under H0 the two runs of a scene are
+    exchangeable, so the labels are swapped scene by scene and ``sum(num_b)/sum(den_b) -
+    sum(num_a)/sum(den_a)`` recomputed. Exact up to 2^14 swap patterns, else seeded draws.
+    Respects that attempts within a scene depend on each other (pooled tests do not)."""
+    na, da, nb, db = (np.asarray(x, dtype=np.float64) for x in (num_a, den_a, num_b, den_b))
+    if not (na.shape == da.shape == nb.shape == db.shape) or na.ndim != 1:
+        raise ValueError("num_a, den_a, num_b, den_b must be 1-D arrays of the same length (one entry per unit)")
+    if alternative not in ("less", "greater", "two-sided"):
+        raise ValueError(f"alternative must be 'less', 'greater' or 'two-sided', got {alternative!r}")
+    n = na.size
+    if n == 0 or da.sum() == 0 or db.sum() == 0:
+        return 1.0
+    if n <= 14:
+        swap = ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1).astype(bool)
+    else:
+        swap = np.random.default_rng(seed).random((n_resamples, n)) < 0.5
+        swap[0] = False  # the observed labelling is one of the draws
+    def diff(sw):
+        a_num = np.where(sw, nb, na).sum(axis=-1)
+        a_den = np.where(sw, db, da).sum(axis=-1)
+        b_num = np.where(sw, na, nb).sum(axis=-1)
+        b_den = np.where(sw, da, db).sum(axis=-1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(b_den > 0, b_num / np.maximum(b_den, 1e-12), 0.0) - np.where(a_den > 0, a_num / np.maximum(a_den, 1e-12), 0.0)
+    observed = float(diff(np.zeros(n, dtype=bool)))
+    null = diff(swap)
+    eps = 1e-12
+    if alternative == "less":
+        return float(np.mean(null <= observed + eps))
+    if alternative == "greater":
+        return float(np.mean(null >= observed - eps))
+    return float(min(1.0, np.mean(np.abs(null) >= abs(observed) - eps)))
+
+
+def holm_adjust(pvalues) -> list[float]:
+    """Holm's step-down adjusted p-values (family-wise error control for a suite of tests);
+    None entries stay None and are not counted."""
+    idx = [i for i, p in enumerate(pvalues) if p is not None]
+    m = len(idx)
+    out: list = [None] * len(pvalues)
+    running = 0.0
+    for rank, i in enumerate(sorted(idx, key=lambda i: pvalues[i])):
+        running = max(running, min(1.0, (m - rank) * float(pvalues[i])))
+        out[i] = running
+    return out
 
 
 def _resample_indices(n: int, n_boot: int, seed: int) -> np.ndarray:
@@ -93,18 +180,18 @@ def _percentile_ci(boot: np.ndarray, confidence: float) -> tuple[float, float]:
     return (float(lo), float(hi))
 
 
-def _shift_p(boot: np.ndarray, observed: float) -> float:
-    """Two-sided bootstrap p-value for H0 "difference = 0" by the shift method: the
-    bootstrap distribution centred on 0 stands for the null; p is the share of
-    centred resamples at least as extreme as the observation, ``(1 + k) / (1 + B)``."""
+def _percentile_p(boot: np.ndarray, observed: float) -> float:
+    """Two-sided bootstrap p-value for H0 "difference = 0", from the same resamples as the percentile
+    interval: twice the smaller share of resamples on either side of 0, so that the 95 % interval
+    excludes 0 exactly when p < 0.05 (the shift method used before could disagree with it)."""
     boot = boot[np.isfinite(boot)]
     if boot.size == 0 or not math.isfinite(observed):
         return math.nan
-    if observed == 0.0:
+    if observed == 0.0 and np.all(boot == 0.0):
         return 1.0
-    centred = boot - observed
-    k = int(np.count_nonzero(np.abs(centred) >= abs(observed) - 1e-12))
-    return float(min(1.0, (1 + k) / (1 + boot.size)))
+    below = np.count_nonzero(boot <= 0.0) / boot.size
+    above = np.count_nonzero(boot >= 0.0) / boot.size
+    return float(min(1.0, 2.0 * min(below, above)))
 
 
 def _apply_stat(stat: Callable, x: np.ndarray) -> np.ndarray:
@@ -132,7 +219,7 @@ def paired_bootstrap(
     resampled with replacement (the same indices for A and B, keeping the
     pairing). Returns ``(diff, ci_lo, ci_hi, p_two_sided)``: the observed
     difference, the percentile confidence interval and a two-sided p-value for
-    "no difference" (shift method, see :func:`_shift_p`). ``stat`` is any
+    "no difference" (from the same resamples as the interval, see :func:`_percentile_p`). ``stat`` is any
     reducer; one accepting ``axis=`` (numpy's) is vectorised.
     """
     a = np.asarray(a_values, dtype=np.float64).reshape(-1)
@@ -145,7 +232,7 @@ def paired_bootstrap(
     idx = _resample_indices(a.size, n_boot, seed)
     boot = _apply_stat(stat, b[idx]) - _apply_stat(stat, a[idx])
     lo, hi = _percentile_ci(boot, confidence)
-    return (diff, lo, hi, _shift_p(boot, diff))
+    return (diff, lo, hi, _percentile_p(boot, diff))
 
 
 def _ratio_rows(num: np.ndarray, den: np.ndarray) -> np.ndarray:
@@ -189,7 +276,7 @@ def paired_bootstrap_ratio(
     idx = _resample_indices(na.size, n_boot, seed)
     boot = _ratio_rows(nb[idx], db[idx]) - _ratio_rows(na[idx], da[idx])
     lo, hi = _percentile_ci(boot, confidence)
-    return (diff, lo, hi, _shift_p(boot, diff))
+    return (diff, lo, hi, _percentile_p(boot, diff))
 
 
 def bootstrap_ratio_ci(
