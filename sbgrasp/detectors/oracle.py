@@ -102,7 +102,9 @@ class OracleDetector:
     name: str = "oracle"
     spacing_m: float = 0.003
     seed: int = 0
-    sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(num_seeds=80, max_collision_points=0, min_quality=0.9, unseen_contact_quality=0.0))
+    # exact geometry: a slab may use the whole stroke down to a 4 mm margin (a 95 mm box in the 100 mm jaws)
+    sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(
+        num_seeds=80, max_collision_points=0, min_quality=0.9, unseen_contact_quality=0.0, min_width_margin_m=0.004))
     collision_aware: bool = True
     sweep_m: float = 0.10
     torque_scale_kg_m: float = 0.03

@@ -34,7 +34,9 @@ class SamplerConfig:
     the fingers clear of the table is used, down to min_depth_m); min_quality: the least
     cosine between a contact normal and the closing axis (0.8 ~ friction mu 0.75);
     unseen_contact_quality: assumed for a contact side the cloud does not show;
-    width_margin_m: added to the slab width; gap_m: a gap that splits two objects in a slab;
+    width_margin_m: added to the slab width (the opening is capped at the gripper's maximum);
+    min_width_margin_m: the least margin a slab must leave under that cap (None: width_margin_m,
+    i.e. no capping); gap_m: a gap that splits two objects in a slab;
     max_collision_points: cloud points tolerated inside a finger (noise); min_slab_points:
     points needed between the pads; table_clearance_m: fingertips above the table.
     """
@@ -50,6 +52,7 @@ class SamplerConfig:
     unseen_contact_quality: float = 0.8
     max_approach_facing: float = 0.8
     width_margin_m: float = 0.02
+    min_width_margin_m: float | None = None
     gap_m: float = 0.008
     neighbourhood_m: float = 0.09
     max_collision_points: int = 1
@@ -188,8 +191,10 @@ def _evaluate_seed(local, nloc, rots, p, table_z, cfg: SamplerConfig):
         if not ok.any():
             continue
         y_lo, y_hi, count, v2, in_x = _slab_runs(x, y, z, np.where(ok, d, dmax), cfg)
-        w = y_hi - y_lo + cfg.width_margin_m
-        ok &= v2 & (w <= MAX_WIDTH_M)
+        slab = y_hi - y_lo
+        min_margin = cfg.width_margin_m if cfg.min_width_margin_m is None else cfg.min_width_margin_m
+        ok &= v2 & (slab + min_margin <= MAX_WIDTH_M + 1e-9)
+        w = np.minimum(MAX_WIDTH_M, slab + cfg.width_margin_m)
         if not ok.any():
             continue
         yc = 0.5 * (y_lo + y_hi)
