@@ -24,7 +24,7 @@ from sbgrasp.sim.world import PhysicsConfig, World
 
 def default_physics() -> PhysicsConfig:
     """The physics the harness uses; chosen by measurement (see README, "Physics settings")."""
-    return PhysicsConfig(dt_s=1.0 / 240.0, solver_iterations=100)
+    return PhysicsConfig(dt_s=1.0 / 240.0, solver_iterations=150)
 
 
 @dataclass(frozen=True)
