@@ -23,22 +23,26 @@ from sbgrasp.detectors.registry import load_detector  # noqa: E402
 from sbgrasp.trials.episode import make_env, run_trial  # noqa: E402
 from sbgrasp.trials.protocol import resolve_protocol, trial_list  # noqa: E402
 
-DEFAULT_SETTINGS = ["force=40,lift=0.5", "force=80,lift=0.5", "force=120,lift=0.5", "force=120,lift=1.0"]
+# the cell before (40 N, 100 iterations) and after (80 N, 150 iterations), and the neighbours tried
+DEFAULT_SETTINGS = ["force=40,iters=100", "force=80,iters=100", "force=120,iters=100", "force=80,iters=150"]
 
 
 def parse_setting(text: str) -> dict:
-    """``force=N,contact=N,lift=S`` -> protocol overrides (holding force, force while closing, lift time s)."""
-    out: dict = {"gripper": {}, "attempt": {}}
+    """``force=N,contact=N,iters=K,lift=S`` -> protocol overrides (holding force N, force while
+    closing N, solver iterations, lift time s)."""
+    out: dict = {"gripper": {}, "attempt": {}, "physics": {}}
     for item in text.split(","):
         key, _, value = item.partition("=")
         if key == "force":
             out["gripper"]["grip_force_n"] = float(value)
         elif key == "contact":
             out["gripper"]["contact_force_n"] = float(value)
+        elif key == "iters":
+            out["physics"]["solver_iterations"] = int(value)
         elif key == "lift":
             out["attempt"]["lift_time_s"] = float(value)
         else:
-            raise SystemExit(f"unknown setting {key!r} in {text!r} (force, contact, lift)")
+            raise SystemExit(f"unknown setting {key!r} in {text!r} (force, contact, iters, lift)")
     return out
 
 
@@ -57,7 +61,8 @@ def main() -> None:
     for text in args.setting or DEFAULT_SETTINGS:
         over = parse_setting(text)
         proto = base.with_overrides(gripper={**base.gripper, **over["gripper"]},
-                                    attempt={**base.attempt, **over["attempt"]})
+                                    attempt={**base.attempt, **over["attempt"]},
+                                    physics={**base.physics, **over["physics"]})
         env = make_env(proto)
         det = load_detector(args.detector)
         counts: collections.Counter = collections.Counter()

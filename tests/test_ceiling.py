@@ -231,3 +231,22 @@ def test_summary_counts_attribution_disturbance_and_end_reasons(tmp_path):
     md, _ = write_report(run)
     text = md.read_text()
     assert "Failure attribution" in text and "Disturbance" in text
+
+
+def test_hand_sweep_hits_sees_the_approach_path_not_the_slab():
+    from sbgrasp.detectors.oracle import hand_sweep_hits
+
+    row = np.zeros(17)
+    R = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # approach straight down (-z)
+    row[1], row[3] = 0.04, 0.02
+    row[4:13] = R.ravel()
+    row[13:16] = (0.5, 0.0, 0.05)
+    slab = np.array([[0.5, 0.0, 0.05], [0.5, 0.015, 0.04]])          # between the pads
+    assert hand_sweep_hits(slab, row, sweep_m=0.10) == 0
+    beside_pad = np.array([[0.5, 0.025, 0.04]])                       # where the right pad ends up
+    assert hand_sweep_hits(beside_pad, row, sweep_m=0.10) == 1
+    above_palm = np.array([[0.5, 0.0, 0.05 + 0.15]])                  # on the path of the palm / housing
+    assert hand_sweep_hits(above_palm, row, sweep_m=0.10) == 1
+    assert hand_sweep_hits(above_palm, row, sweep_m=0.0) == 1          # the wrist is there even at the grasp
+    far = np.array([[0.7, 0.2, 0.05]])
+    assert hand_sweep_hits(far, row, sweep_m=0.10) == 0
