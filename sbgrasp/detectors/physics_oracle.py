@@ -9,8 +9,10 @@ the closing axis, a twist about the approach), and the grasps are returned
 ranked by how many of those also succeed, then by candidate rank. Its success
 rate is the cell's ceiling: what perfect grasp choice reaches in this cell.
 
-The search stops at the first candidate that survives every perturbation, or
-after ``max_rehearsals``. Candidates that were not confirmed follow the
+A success that moves another object by more than ``disturbance_m`` (in the
+mirror: e.g. a small part resting on the lifted object comes along) ranks below
+every clean success. The search stops at the first clean candidate that survives
+every perturbation, or after ``max_rehearsals``. Candidates that were not confirmed follow the
 confirmed ones with score 0 (an attempt is still made when none was), so the
 oracle never ends a clutter scene while a candidate is left.
 ``last_stats`` records how many rehearsals ran and their wall-clock time.
@@ -67,6 +69,7 @@ class PhysicsOracleDetector:
     perturbations: int = 2
     shift_m: float = 0.004
     twist_rad: float = float(np.deg2rad(8.0))
+    disturbance_m: float = 0.02
     max_candidates: int = 40
     geometric: OracleDetector = field(default_factory=OracleDetector)
     antipodal: AntipodalDetector = field(default_factory=AntipodalDetector)
@@ -89,7 +92,7 @@ class PhysicsOracleDetector:
         cands = self.candidates(inp)
         signs = [1.0 if k % 2 == 0 else -1.0 for k in range(self.perturbations)]
         scale = [1.0 + k // 2 for k in range(self.perturbations)]
-        confirmed: list[tuple[int, int]] = []  # (robust count, candidate index)
+        confirmed: list[tuple[int, int, int]] = []  # (clean, robust count, candidate index)
         tried = 0
         outcomes: list[str] = []
         for i, row in enumerate(cands):
@@ -100,23 +103,26 @@ class PhysicsOracleDetector:
             outcomes.append(res.outcome)
             if not res.success:
                 continue
+            clean = int((res.max_disturbance_m or 0.0) <= self.disturbance_m)
             robust = 0
             for sgn, sc in zip(signs, scale):
                 if tried >= self.max_rehearsals:
                     break
                 robust += inp.probe.try_action(perturbed(row, sgn * sc * self.shift_m, sgn * sc * self.twist_rad)).success
                 tried += 1
-            confirmed.append((robust, i))
-            if robust == self.perturbations:
+            confirmed.append((clean, robust, i))
+            if clean and robust == self.perturbations:
                 break
-        order = [i for _, i in sorted(confirmed, key=lambda c: (-c[0], c[1]))]
+        ranked = sorted(confirmed, key=lambda c: (-c[0], -c[1], c[2]))
+        order = [i for _, _, i in ranked]
         rest = [i for i in range(len(cands)) if i not in set(order)]
         out = cands[order + rest].copy() if len(cands) else cands
-        for k, (robust, _) in enumerate(sorted(confirmed, key=lambda c: (-c[0], c[1]))):
-            out[k, 0] = (1.0 + robust) / (1.0 + self.perturbations)
+        for k, (clean, robust, _) in enumerate(ranked):
+            out[k, 0] = (1.0 + robust + clean * (1.0 + self.perturbations)) / (2.0 * (1.0 + self.perturbations))
         out[len(order):, 0] = 0.0
         self.last_stats = {"candidates": int(len(cands)), "rehearsals": tried, "confirmed": len(order),
-                           "robust": int(max((c[0] for c in confirmed), default=-1)),
+                           "clean": int(sum(c[0] for c in confirmed)),
+                           "robust": int(max((c[1] for c in confirmed), default=-1)),
                            "rehearsal_outcomes": outcomes, "wall_s": time.perf_counter() - t0}
         return out
 

@@ -73,6 +73,7 @@ class AttemptResult:
     timings_s: dict = field(default_factory=dict)
     sim_time_s: float = 0.0
     flipped: bool = False
+    max_disturbance_m: float | None = None  # rehearsals only: how far the other objects moved (m)
 
 
 class _PhaseTimer:

@@ -76,13 +76,17 @@ class MirroredScene:
         cell.arm.hold(self._arm_command)
         cell.gripper.set_command_state(self._gripper_command)
         mirror_target = self.id_map.get(target) if target is not None else None
-        result = execute_grasp(cell, grasp_world, list(self.id_map.values()), target=mirror_target,
+        bodies = list(self.id_map.values())
+        before = {b: np.asarray(pb.getBasePositionAndOrientation(b)[0]) for b in bodies}
+        result = execute_grasp(cell, grasp_world, bodies, target=mirror_target,
                                config=cell.config.attempt, rng=np.random.default_rng(list(self.rng_seed)),
                                decide_only=True)
+        moved = [float(np.linalg.norm(np.asarray(pb.getBasePositionAndOrientation(b)[0]) - p0))
+                 for b, p0 in before.items() if not (result.success and b == result.lifted_object)]
         self.simulated += 1
         self.wall_s += time.perf_counter() - t0
         return dataclasses.replace(
-            result,
+            result, max_disturbance_m=max(moved, default=0.0),
             lifted_object=self._reverse.get(result.lifted_object) if result.lifted_object is not None else None,
             touched_objects=[self._reverse.get(b, b) for b in result.touched_objects])
 
