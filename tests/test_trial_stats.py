@@ -233,3 +233,13 @@ def test_bootstrap_interval_and_p_agree():
         b = a + shift + rng.normal(0, 0.5, 40)
         _, lo, hi, p = paired_bootstrap(a, b, seed=1)
         assert (lo > 0 or hi < 0) == (p < 0.05)
+
+
+def test_mcnemar_ci_agrees_with_the_exact_test():
+    from sbgrasp.trials.stats import mcnemar_exact, mcnemar_exact_ci
+
+    for b, c in [(16, 37), (10, 12), (0, 6), (3, 0), (5, 15), (20, 21)]:
+        lo, hi = mcnemar_exact_ci(b, c, 120)
+        assert lo <= (c - b) / 120 <= hi
+        assert (lo > 0 or hi < 0) == (mcnemar_exact(b, c) < 0.05)
+    assert mcnemar_exact_ci(0, 0, 10) == (0.0, 0.0)

@@ -22,7 +22,7 @@ import os
 import sys
 
 from sbgrasp.trials.results import RunData, RunFormatError, json_safe, load_run
-from sbgrasp.trials.stats import mcnemar_exact, paired_bootstrap, paired_bootstrap_ratio
+from sbgrasp.trials.stats import mcnemar_exact, mcnemar_exact_ci, paired_bootstrap_ratio
 from sbgrasp.trials.summary import summarize, trial_units
 
 N_BOOT = 10000
@@ -168,10 +168,10 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
             fb = [1.0 if ub["first_success"] else 0.0 for _, ub in pairs]
             b_disc = sum(1 for x, y in zip(fa, fb) if x and not y)
             c_disc = sum(1 for x, y in zip(fa, fb) if y and not x)
-            diff, lo, hi, _ = paired_bootstrap(fa, fb, n_boot=n_boot, seed=seed)
+            lo, hi = mcnemar_exact_ci(b_disc, c_disc, len(fa))
             tests["first_attempt_sr"] = {
-                "a": sum(fa) / len(fa), "b": sum(fb) / len(fb), "diff": diff, "ci95": [lo, hi],
-                "p": mcnemar_exact(b_disc, c_disc), "test": "exact McNemar (CI: paired bootstrap)",
+                "a": sum(fa) / len(fa), "b": sum(fb) / len(fb), "diff": (c_disc - b_disc) / len(fa), "ci95": [lo, hi],
+                "p": mcnemar_exact(b_disc, c_disc), "test": "exact McNemar (CI: exact, conditional on the discordant pairs)",
                 "a_only_success": b_disc, "b_only_success": c_disc,
                 "both_success": sum(1 for x, y in zip(fa, fb) if x and y),
                 "both_fail": sum(1 for x, y in zip(fa, fb) if not x and not y),

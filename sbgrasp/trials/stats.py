@@ -31,6 +31,7 @@ __all__ = [
     "bootstrap_ratio_ci",
     "two_proportion_test",
     "mcnemar_one_sided",
+    "mcnemar_exact_ci",
     "sign_flip_p",
     "paired_ratio_permutation_p",
     "holm_adjust",
@@ -82,6 +83,21 @@ def mcnemar_exact(b: int, c: int) -> float:
     from scipy.stats import binomtest
 
     return float(binomtest(b, b + c, 0.5).pvalue)
+
+
+def mcnemar_exact_ci(b: int, c: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Interval for the paired difference of success rates (B - A) that goes with :func:`mcnemar_exact`:
+    conditional on the ``b + c`` discordant pairs of ``n`` pairs, the exact (Clopper-Pearson)
+    interval of ``c / (b + c)`` mapped to ``(b + c) / n * (2 pi - 1)``. It excludes 0 exactly when
+    the two-sided exact McNemar p is below ``1 - confidence``. No discordant pairs: (0, 0)."""
+    b, c, n = int(b), int(c), int(n)
+    if b + c == 0 or n == 0:
+        return (0.0, 0.0)
+    from scipy.stats import binomtest
+
+    ci = binomtest(c, b + c).proportion_ci(confidence_level=confidence, method="exact")
+    scale = (b + c) / n
+    return (scale * (2.0 * float(ci.low) - 1.0), scale * (2.0 * float(ci.high) - 1.0))
 
 
 def mcnemar_one_sided(b: int, c: int) -> float:
