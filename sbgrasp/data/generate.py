@@ -138,6 +138,15 @@ class DatasetConfig:
         return dataclasses.replace(self, **kw)
 
 
+def dataset_physics():
+    """The physics datasets settle their scenes with: fixed (dt 1/240 s, 100 solver iterations, the
+    founding cell's), not the trial cell's current default, so a dataset config always yields the
+    same scenes (its hash covers the config only). Changing it needs a FORMAT_VERSION bump."""
+    from sbgrasp.sim.world import PhysicsConfig
+
+    return PhysicsConfig(dt_s=1.0 / 240.0, solver_iterations=100)
+
+
 def scene_seed(seed: int, split: str, index: int) -> int:
     """Seed of one scene, independent of generation order."""
     h = hashlib.sha256(f"{seed}:{split}:{index}".encode()).hexdigest()
@@ -342,7 +351,7 @@ class SceneWorker:
         self.label_paths = label_paths
         cam = CameraConfig(intrinsics=d435_1280x720().scaled(config.image_scale), noise=config.noise,
                            renderer=config.renderer, with_rgb=False, with_segmentation=True)
-        self.cell = Cell(CellConfig(camera=cam))
+        self.cell = Cell(CellConfig(camera=cam, physics=dataset_physics()))
         self.builder = SceneBuilder(self.cell, catalogue=catalogue)
         self._labels: dict[str, ObjectLabels] = {}
         self._meshes: dict = {}
