@@ -243,3 +243,13 @@ def test_mcnemar_ci_agrees_with_the_exact_test():
         assert lo <= (c - b) / 120 <= hi
         assert (lo > 0 or hi < 0) == (mcnemar_exact(b, c) < 0.05)
     assert mcnemar_exact_ci(0, 0, 10) == (0.0, 0.0)
+
+
+def test_sign_flip_with_one_nonzero_difference():
+    from sbgrasp.trials.stats import sign_flip_p
+
+    assert sign_flip_p([0.0, -1.0, 0.0]) == 0.5
+    assert sign_flip_p([0.0, 2.0]) == 1.0
+    assert sign_flip_p([0.0, 2.0], alternative="greater") == 0.5
+    assert sign_flip_p([3.0], alternative="two-sided") == 1.0
+    assert sign_flip_p([-1.0, -2.0, -3.0]) == pytest.approx(1 / 8)

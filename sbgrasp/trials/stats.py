@@ -123,6 +123,11 @@ def sign_flip_p(diffs, alternative: str = "less", n_resamples: int = 20000, seed
     d = np.asarray([x for x in diffs if x != 0.0], dtype=np.float64)
     if len(d) == 0:
         return 1.0
+    if len(d) == 1:  # two sign patterns (scipy needs two observations)
+        if alternative == "two-sided":
+            return 1.0
+        against = d[0] < 0 if alternative == "less" else d[0] > 0
+        return 0.5 if against else 1.0
     res = permutation_test((d,), lambda x, axis=-1: np.mean(x, axis=axis), permutation_type="samples",
                            alternative=alternative, n_resamples=max(n_resamples, 2 ** min(len(d), 14)),
                            random_state=seed, vectorized=True)
