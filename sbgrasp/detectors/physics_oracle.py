@@ -115,7 +115,8 @@ class PhysicsOracleDetector:
                 break
         ranked = sorted(confirmed, key=lambda c: (-c[0], -c[1], c[2]))
         order = [i for _, _, i in ranked]
-        rest = [i for i in range(len(cands)) if i not in set(order)]
+        chosen = set(order)
+        rest = [i for i in range(len(cands)) if i not in chosen]
         out = cands[order + rest].copy() if len(cands) else cands
         for k, (clean, robust, _) in enumerate(ranked):
             out[k, 0] = (1.0 + robust + clean * (1.0 + self.perturbations)) / (2.0 * (1.0 + self.perturbations))
