@@ -104,6 +104,53 @@ def test_physics_oracle_needs_a_probe():
         det.detect(inp)
 
 
+class _ScriptedProbe:
+    """A scene probe whose outcomes are scripted by the candidate's x coordinate (row[13]):
+    ``script[x] = (success, max_disturbance_m)``; perturbed rows keep their x within 1 cm."""
+
+    def __init__(self, script):
+        self.script, self.calls = script, []
+
+    def try_action(self, row):
+        from sbgrasp.sim.attempt import AttemptResult
+
+        key = int(round(float(row[13])))
+        self.calls.append(key)
+        ok, moved = self.script[key]
+        return AttemptResult(outcome="success" if ok else "slipped", success=ok, max_disturbance_m=moved)
+
+
+def _scripted_oracle(keys, script, **kw):
+    det = PhysicsOracleDetector(perturbations=2, **kw)
+    rows = np.zeros((len(keys), 17))
+    rows[:, 4:13] = np.eye(3).reshape(9)
+    rows[:, 13] = keys
+    det.candidates = lambda inp: rows.copy()
+    inp = DetectorInput(depth_m=np.zeros((4, 4), np.float32), intrinsics=np.eye(3), T_world_cam=np.eye(4),
+                        privileged=[object()], probe=_ScriptedProbe(script))
+    return det, inp
+
+
+def test_physics_oracle_ranks_clean_robust_successes_first_and_stops_there():
+    # candidate 0 fails, 1 succeeds but drags a neighbour 5 cm, 2 succeeds cleanly, 3 never tried
+    script = {0: (False, 0.0), 1: (True, 0.05), 2: (True, 0.001), 3: (True, 0.0)}
+    det, inp = _scripted_oracle([0, 1, 2, 3], script)
+    out = det.detect(inp)
+    assert list(out[:, 13]) == [2, 1, 0, 3]  # clean first, then the disturbing success, then the rest
+    assert out[0, 0] > out[1, 0] > 0 and out[2, 0] == out[3, 0] == 0
+    assert 3 not in inp.probe.calls  # the clean candidate that survived both perturbations ended the search
+    assert det.last_stats["rehearsals"] == len(inp.probe.calls) == 1 + 3 + 3
+    assert det.last_stats["clean"] == 1 and det.last_stats["confirmed"] == 2
+
+
+def test_physics_oracle_respects_its_rehearsal_budget_and_keeps_every_candidate():
+    script = {k: (False, 0.0) for k in range(6)}
+    det, inp = _scripted_oracle(list(range(6)), script, max_rehearsals=4)
+    out = det.detect(inp)
+    assert len(inp.probe.calls) == 4 and det.last_stats["confirmed"] == 0
+    assert list(out[:, 13]) == list(range(6)) and np.all(out[:, 0] == 0)  # still an attempt to make
+
+
 def test_protocol_rules_are_validated_and_recorded():
     p = Protocol(name="x", kind="clutter", skip_repeated_failures=True, max_consecutive_failures=2)
     d = p.to_dict()

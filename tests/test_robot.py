@@ -6,7 +6,7 @@ import pytest
 from sbgrasp import paths
 from sbgrasp.assets import diana7
 from sbgrasp.sim.arm import Arm
-from sbgrasp.sim.gripper import Gripper
+from sbgrasp.sim.gripper import Gripper, GripperConfig
 from sbgrasp.sim.world import World, pose_matrix
 
 
@@ -94,6 +94,28 @@ def test_gripper_full_stroke(robot):
     assert g.opening() < 1e-3
     a, b = world.pb.getJointStates(rid, [g.left, g.right])
     assert abs(a[0] - b[0]) < 1e-3  # the gear keeps the jaws centred
+
+
+def test_gripper_contact_force_ramps_to_the_grip_force(robot):
+    world, rid, arm = robot
+    arm.reset_joints(np.array([0.0, -0.3138, 0.0, 2.3015, 0.0, -1.1539, 0.0]))
+    cfg = GripperConfig(grip_force_n=80.0, contact_force_n=10.0, force_ramp_s=0.1)
+    g = Gripper(world, rid, arm.link_index, cfg)
+    g.reset_open(0.06)
+    forces = []
+    command = g.command_close
+    g.command_close = lambda force_n=None: (forces.append(force_n), command(force_n))
+    used = g.close(max_time_s=1.5)
+    assert forces[0] == pytest.approx(10.0) and forces[-1] == pytest.approx(80.0)
+    assert all(b >= a for a, b in zip(forces, forces[1:])) and len(forces) > 2  # a ramp, not a jump
+    assert g.opening() < 1e-3 and used >= cfg.force_ramp_s
+    plain = Gripper(world, rid, arm.link_index, GripperConfig(grip_force_n=80.0))
+    plain.reset_open(0.06)
+    seen = []
+    command2 = plain.command_close
+    plain.command_close = lambda force_n=None: (seen.append(force_n), command2(force_n))
+    plain.close(max_time_s=1.5)
+    assert seen == [80.0]  # without a contact force: the grip force from the start, no ramp
 
 
 def test_arm_holds_pose_under_gravity(robot):
