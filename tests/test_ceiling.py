@@ -132,15 +132,16 @@ def _scripted_oracle(keys, script, **kw):
 
 
 def test_physics_oracle_ranks_clean_robust_successes_first_and_stops_there():
-    # candidate 0 fails, 1 succeeds but drags a neighbour 5 cm, 2 succeeds cleanly, 3 never tried
-    script = {0: (False, 0.0), 1: (True, 0.05), 2: (True, 0.001), 3: (True, 0.0)}
-    det, inp = _scripted_oracle([0, 1, 2, 3], script)
+    # 0 fails, 1 succeeds but drags a neighbour 5 cm, 2 drags one 3 cm, 3 succeeds cleanly, 4 never tried
+    script = {0: (False, 0.0), 1: (True, 0.05), 2: (True, 0.03), 3: (True, 0.001), 4: (True, 0.0)}
+    det, inp = _scripted_oracle([0, 1, 2, 3, 4], script)
     out = det.detect(inp)
-    assert list(out[:, 13]) == [2, 1, 0, 3]  # clean first, then the disturbing success, then the rest
-    assert out[0, 0] > out[1, 0] > 0 and out[2, 0] == out[3, 0] == 0
-    assert 3 not in inp.probe.calls  # the clean candidate that survived both perturbations ended the search
-    assert det.last_stats["rehearsals"] == len(inp.probe.calls) == 1 + 3 + 3
-    assert det.last_stats["clean"] == 1 and det.last_stats["confirmed"] == 2
+    # clean first, then the disturbing successes (least disturbance first), then the rest by rank
+    assert list(out[:, 13]) == [3, 2, 1, 0, 4]
+    assert out[0, 0] > out[1, 0] == out[2, 0] > 0 and out[3, 0] == out[4, 0] == 0
+    assert inp.probe.calls == [0, 1, 2, 3, 3, 3]  # disturbing successes are not perturbed; the clean
+    assert det.last_stats["rehearsals"] == 6      # one that survived both perturbations ended the search
+    assert det.last_stats["clean"] == 1 and det.last_stats["confirmed"] == 3
 
 
 def test_physics_oracle_respects_its_rehearsal_budget_and_keeps_every_candidate():

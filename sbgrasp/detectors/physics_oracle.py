@@ -11,7 +11,8 @@ rate is the cell's ceiling: what perfect grasp choice reaches in this cell.
 
 A success that moves another object by more than ``disturbance_m`` (in the
 mirror: e.g. a small part resting on the lifted object comes along) ranks below
-every clean success. The search stops at the first clean candidate that survives
+every clean success, is not perturbed (the budget goes to finding a clean one),
+and among such successes the one that moves the others least ranks first. The search stops at the first clean candidate that survives
 every perturbation, or after ``max_rehearsals``. Candidates that were not confirmed follow the
 confirmed ones with score 0 (an attempt is still made when none was), so the
 oracle never ends a clutter scene while a candidate is left.
@@ -103,22 +104,27 @@ class PhysicsOracleDetector:
             outcomes.append(res.outcome)
             if not res.success:
                 continue
-            clean = int((res.max_disturbance_m or 0.0) <= self.disturbance_m)
+            moved = float(res.max_disturbance_m or 0.0)
+            clean = int(moved <= self.disturbance_m)
             robust = 0
+            if not clean:  # a success that moves the others: no perturbations, look for a clean one
+                confirmed.append((0, 0, moved, i))
+                continue
             for sgn, sc in zip(signs, scale):
                 if tried >= self.max_rehearsals:
                     break
                 robust += inp.probe.try_action(perturbed(row, sgn * sc * self.shift_m, sgn * sc * self.twist_rad)).success
                 tried += 1
-            confirmed.append((clean, robust, i))
-            if clean and robust == self.perturbations:
+            confirmed.append((clean, robust, 0.0, i))
+            if robust == self.perturbations:
                 break
-        ranked = sorted(confirmed, key=lambda c: (-c[0], -c[1], c[2]))
-        order = [i for _, _, i in ranked]
+        # clean before disturbing, then more robust, then (disturbing ones) less disturbance, then rank
+        ranked = sorted(confirmed, key=lambda c: (-c[0], -c[1], c[2], c[3]))
+        order = [i for *_, i in ranked]
         chosen = set(order)
         rest = [i for i in range(len(cands)) if i not in chosen]
         out = cands[order + rest].copy() if len(cands) else cands
-        for k, (clean, robust, _) in enumerate(ranked):
+        for k, (clean, robust, _, _) in enumerate(ranked):
             out[k, 0] = (1.0 + robust + clean * (1.0 + self.perturbations)) / (2.0 * (1.0 + self.perturbations))
         out[len(order):, 0] = 0.0
         self.last_stats = {"candidates": int(len(cands)), "rehearsals": tried, "confirmed": len(order),
