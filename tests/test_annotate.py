@@ -5,15 +5,15 @@ import json
 import numpy as np
 import pytest
 
-trimesh = pytest.importorskip("trimesh")
+import trimesh
 
-from sbgrasp.data.annotate import (  # noqa: E402
+from sbgrasp.data.annotate import (
     AnnotationConfig, ObjectLabels, annotate_mesh, annotate_object, cache_path, farthest_point_sampling,
     grasp_rotations, label_grasps, label_points, tolerance_labels,
 )
-from sbgrasp.data.generate import scene_collision_labels  # noqa: E402
-from sbgrasp.evaluation.collision import mesh_collisions, plane_collisions, point_collisions  # noqa: E402
-from sbgrasp.evaluation.force_closure import MeshRaycaster  # noqa: E402
+from sbgrasp.data.generate import scene_collision_labels
+from sbgrasp.evaluation.collision import mesh_collisions, plane_collisions, point_collisions
+from sbgrasp.evaluation.force_closure import MeshRaycaster
 
 SMALL = AnnotationConfig(num_points=8, candidate_points=1000)
 

@@ -5,12 +5,12 @@ import json
 import numpy as np
 import pytest
 
-pytest.importorskip("trimesh")
+import trimesh  # noqa: F401  (a hard dependency: a broken install must fail, not skip)
 
-from sbgrasp.evaluation.ap import (  # noqa: E402
+from sbgrasp.evaluation.ap import (
     clip_widths, evaluate, grasp_nms, precision_at_k, read_grasp_file,
 )
-from sbgrasp.grasp import rotation_from_approach, save_grasps  # noqa: E402
+from sbgrasp.grasp import rotation_from_approach, save_grasps
 
 
 @pytest.fixture(scope="session")

@@ -1,13 +1,11 @@
 """Tiny dataset generation end to end, frame geometry, the torch Dataset, NcM and the SBL histogram."""
 
-import time
-
 import numpy as np
 import pytest
 
-pytest.importorskip("trimesh")
+import trimesh  # noqa: F401  (a hard dependency: a broken install must fail, not skip)
 
-from sbgrasp.data.layout import DatasetDir  # noqa: E402
+from sbgrasp.data.layout import DatasetDir
 
 
 @pytest.fixture(scope="session")
@@ -16,9 +14,7 @@ def tiny(tmp_path_factory):
     from sbgrasp.data.primitives import build_tiny_dataset
 
     root = tmp_path_factory.getbasetemp() / "sbgrasp_tiny"
-    t0 = time.perf_counter()
-    data = build_tiny_dataset(root)
-    return {"data": data, "root": root, "seconds": time.perf_counter() - t0}
+    return {"data": build_tiny_dataset(root), "root": root}  # its time: benchmarks/bench_dataset.py
 
 
 def test_tiny_generation_end_to_end(tiny):
@@ -41,7 +37,6 @@ def test_tiny_generation_end_to_end(tiny):
         assert fr.depth_m.shape == fr.depth_clean_m.shape == fr.segmentation.shape == (180, 320)
         assert fr.T_cam_obj.shape == (len(info["objects"]), 4, 4)
         assert ds.scene_collision(sid, info["objects"][0]["name"]) is not None
-    assert tiny["seconds"] < 120
 
 
 def test_resume_skips_finished_scenes_and_refuses_other_configs(tiny):
@@ -227,12 +222,9 @@ def test_cli_tiny_on_the_shipped_library(tmp_path, monkeypatch):
     assert cat.select(splits="novel", scale_classes=("GSS", "GDS")), \
         "no novel GSS/GDS objects in the library (rebuild it with `python scripts/build_assets.py`)"
     monkeypatch.setenv("SBGRASP_CACHE", str(tmp_path / "cache"))
-    t0 = time.perf_counter()
     assert main(["data", "generate", "--config", "tiny", "--out", str(tmp_path / "tiny"), "--no-progress"]) == 0
-    elapsed = time.perf_counter() - t0
     ds = DatasetDir(tmp_path / "tiny")
     assert ds.manifest["status"] == "complete" and len(ds.scenes()) == 4
-    assert elapsed < 60, elapsed
 
 
 def test_best_widths_of_an_object_without_visible_points():

@@ -1,6 +1,7 @@
 """Antipodal test, contact finding and the friction grids against hand-computed cases."""
 
 import numpy as np
+import trimesh
 import pytest
 
 from sbgrasp.evaluation.force_closure import (
@@ -56,7 +57,7 @@ def test_grid_boundaries_are_inclusive():
 
 
 def test_contacts_on_a_box_by_ray_casting():
-    trimesh = pytest.importorskip("trimesh")
+
     box = trimesh.creation.box(extents=(0.04, 0.03, 0.02))
     rc = MeshRaycaster.from_trimesh(box)
     centres = np.array([[0.0, 0.0, 0.0], [0.005, 0.0, 0.0], [0.0, 0.0, 0.05]])

@@ -171,7 +171,6 @@ def test_import_command(user_library, tmp_path, capsys):
     assert rows[0]["mass_kg"] == pytest.approx(0.02)
 
 
-@pytest.mark.skipif(not (REPO / "sbgrasp" / "cli.py").is_file(), reason="no sbgrasp.cli yet")
 def test_cli_list_and_bad_import(user_library, tmp_path, shipped_catalogue):
     env = dict(os.environ, SBGRASP_USER_LIBRARY=str(user_library))
     out = subprocess.run([sys.executable, "-m", "sbgrasp.cli", "assets", "list", "--json", "--scale-class", "GSS"],
@@ -204,3 +203,230 @@ def test_broken_user_entry_is_skipped(user_library, tmp_path):
     with pytest.warns(UserWarning, match="broken"):
         cat = load_catalogue()
     assert "broken" not in cat
+
+
+# ----------------------------------------------------------------------------- bad geometry, collision volume
+
+
+def _write_obj(path, vertices, faces):
+    lines = [f"v {float(x)!r} {float(y)!r} {float(z)!r}" for x, y, z in np.asarray(vertices, dtype=np.float64)]
+    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in np.asarray(faces)]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_all_nan_mesh_says_non_finite(user_library, tmp_path):
+    box = _box([0.05, 0.04, 0.03])
+    path = _write_obj(tmp_path / "nan.obj", np.full_like(box.vertices, np.nan), box.faces)
+    with pytest.raises(MeshImportError, match="all 8 vertices are non-finite"):
+        import_mesh(path, "nan_box")
+    assert not (user_library / "nan_box").exists()
+
+
+def test_a_few_non_finite_vertices_are_dropped_with_a_warning(user_library, tmp_path):
+    box = _box([0.05, 0.04, 0.03])
+    v = box.vertices.copy()
+    v[0] = [np.inf, 0.0, np.nan]
+    rep = import_mesh(_write_obj(tmp_path / "inf.obj", v, box.faces), "inf_box", units="m")
+    assert any("dropped 1 non-finite" in r for r in rep.repairs), rep.repairs
+    assert any("non-finite" in w and "triangles dropped" in w for w in rep.warnings), rep.warnings
+    assert max(rep.bbox_m) == pytest.approx(0.05, rel=1e-3)
+
+
+def test_stray_vertex_at_1e30_is_named_not_called_flat(user_library, tmp_path):
+    box = _box([0.05, 0.04, 0.03])
+    v = box.vertices.copy()
+    v[3] = [1e30, 0.0, 0.0]
+    path = _write_obj(tmp_path / "huge.obj", v, box.faces)
+    for units in ("auto", "m"):
+        with pytest.raises(MeshImportError, match="absurd size") as exc:
+            import_mesh(path, "huge_box", units=units)
+        msg = str(exc.value)
+        assert "flat" not in msg and "1 vertex(es) lie absurdly far" in msg and "1e+30" in msg, msg
+
+
+def test_absurd_sizes_in_metres(user_library, tmp_path):
+    path = tmp_path / "big.stl"
+    _box([150.0, 100.0, 80.0]).export(path)  # a 150 mm box, declared in metres: 150 m
+    with pytest.raises(MeshImportError, match=r"absurd size, largest extent 150 m .*check --units"):
+        import_mesh(path, "big", units="m")
+    import_mesh(path, "big", mass_kg=0.2)  # the same file, units guessed (mm): fine
+    tiny = tmp_path / "tiny.stl"
+    _box([5e-6, 4e-6, 3e-6]).export(tiny)
+    with pytest.raises(MeshImportError, match=r"absurd size, largest extent 5e-06 m"):
+        import_mesh(tiny, "tiny", units="m")
+
+
+def test_overflowing_coordinates(user_library, tmp_path):
+    box = _box([0.05, 0.04, 0.03])
+    v = box.vertices.copy()
+    v[0], v[7] = [-1.5e308, 0, 0], [1.5e308, 0, 0]  # the extent overflows float64
+    with pytest.raises(MeshImportError, match="absurd size.*beyond floating point range"):
+        import_mesh(_write_obj(tmp_path / "overflow.obj", v, box.faces), "overflow")
+
+
+def test_unreferenced_stray_vertex_does_not_skew_the_unit_guess(user_library, tmp_path):
+    import trimesh
+
+    box = _box([0.05, 0.04, 0.03])
+    v = np.vstack([box.vertices, [[500.0, 0.0, 0.0]]])  # referenced by no triangle
+    path = tmp_path / "unref.ply"  # (trimesh's OBJ reader drops unreferenced vertices; PLY keeps them)
+    trimesh.Trimesh(v, box.faces, process=False).export(path)
+    rep = import_mesh(path, "unref_box")
+    assert rep.units == "m" and max(rep.bbox_m) == pytest.approx(0.05, rel=1e-3)
+    assert any("no triangle uses" in r for r in rep.repairs), rep.repairs
+
+
+def test_validate_mesh_index_errors():
+    from types import SimpleNamespace
+
+    from sbgrasp.assets.importer import validate_mesh
+
+    box = _box([0.05, 0.04, 0.03])
+    faces = box.faces.copy()
+    faces[0, 0] = 99
+    with pytest.raises(MeshImportError, match="outside 0..7"):
+        validate_mesh(SimpleNamespace(vertices=box.vertices, faces=faces), "bad.obj")
+    with pytest.raises(MeshImportError, match="no triangles"):
+        validate_mesh(SimpleNamespace(vertices=box.vertices, faces=np.zeros((0, 3), int)), "none.obj")
+    v = box.vertices.copy()
+    v[:7] = np.nan  # one finite vertex: no triangle has three finite corners
+    with pytest.raises(MeshImportError, match="every triangle uses one"):
+        validate_mesh(SimpleNamespace(vertices=v, faces=box.faces), "half.obj")
+
+
+def test_flat_message_names_the_thickness(user_library, tmp_path):
+    path = tmp_path / "sheet.obj"
+    _write_obj(path, [[0, 0, 0], [0.1, 0, 0], [0.1, 0.1, 0], [0, 0.1, 0], [0.05, 0.05, 1e-9]],
+               [[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4], [0, 2, 1], [0, 3, 2]])
+    with pytest.raises(MeshImportError, match=r"flat: its thinnest principal extent is .* x its largest \(100 mm\)"):
+        import_mesh(path, "sheet", units="m")
+
+
+@pytest.mark.parametrize("ratio,expect", [
+    (1.41, "1.41x the mesh volume"), (1.18, "1.18x the mesh volume"), (0.8, "only 0.80x"),
+    (1.11, None), (0.97, None), (1.0, None),
+])
+def test_collision_ratio_warning(ratio, expect):
+    from sbgrasp.assets.importer import collision_ratio_warning
+
+    w = collision_ratio_warning(ratio)
+    if expect is None:
+        assert w is None
+    else:
+        assert expect in w and "--collision fine" in w
+        assert "--coacd-threshold" in collision_ratio_warning(ratio, "fine")
+
+
+def test_coacd_settings_presets_and_validation():
+    from sbgrasp.assets.build import COACD_SETTINGS
+    from sbgrasp.assets.importer import FINE_COACD_SETTINGS, coacd_settings_for
+
+    assert coacd_settings_for() == COACD_SETTINGS
+    fine = coacd_settings_for("fine")
+    assert fine == {**COACD_SETTINGS, **FINE_COACD_SETTINGS}
+    assert fine["threshold"] < COACD_SETTINGS["threshold"]
+    assert fine["preprocess_resolution"] > COACD_SETTINGS["preprocess_resolution"]
+    assert coacd_settings_for("fine", {"threshold": 0.01})["threshold"] == 0.01
+    assert coacd_settings_for(overrides={"max_convex_hull": 32.0})["max_convex_hull"] == 32
+    for bad, msg in [({"threshold": 0.0}, "0.01-1"), ({"threshold": "low"}, "expected a float"),
+                     ({"nope": 1}, "unknown CoACD setting"), ({"preprocess_resolution": 1000}, "20-200"),
+                     ({"max_convex_hull": 2.5}, "expected a int"), ({"threshold": float("nan")}, "expected")]:
+        with pytest.raises(MeshImportError, match=msg):
+            coacd_settings_for(overrides=bad)
+    with pytest.raises(MeshImportError, match="unknown collision preset"):
+        coacd_settings_for("coarse")
+
+
+def _bracket():
+    import trimesh
+
+    a = _box([0.08, 0.02, 0.02])
+    b = _box([0.02, 0.06, 0.02])
+    b.apply_translation([-0.03, 0.03, 0.0])
+    return trimesh.boolean.union([a, b], engine="manifold")
+
+
+def test_fat_decomposition_warns_with_the_ratio(user_library, tmp_path, monkeypatch, capsys):
+    """A decomposition much fatter than the mesh (here: its convex hull, no CoACD run) is reported."""
+    import sbgrasp.assets.build as build
+    from sbgrasp.assets.importer import FINE_COACD_SETTINGS
+
+    seen = []
+
+    def hull_only(tm, settings, pieces=None, **kw):
+        seen.append(dict(settings))
+        h = tm.convex_hull
+        return [(np.asarray(h.vertices), np.asarray(h.faces))], {"pieces": 1, "coacd_calls": 1, "fallbacks": []}
+
+    monkeypatch.setattr(build, "convex_decomposition", hull_only)
+    path = tmp_path / "bracket.stl"
+    L = _bracket()
+    L.export(path)
+    ratio = L.convex_hull.volume / L.volume
+    assert ratio > 1.3
+    rep = import_mesh(path, "fat_bracket", mass_kg=0.05, log=print)
+    assert rep.collision_volume_ratio == pytest.approx(ratio, rel=1e-3)
+    w = [w for w in rep.warnings if "collision hulls are" in w]
+    assert len(w) == 1 and f"{ratio:.2f}x the mesh volume" in w[0] and "--collision fine" in w[0]
+    out = capsys.readouterr().out
+    assert "WARNING: collision hulls are" in out and "collision (default)" in out
+    meta = json.loads((rep.folder / "meta.json").read_text())
+    assert meta["source"]["warnings"] == rep.warnings and meta["source"]["collision"] == "default"
+    assert seen[-1]["threshold"] == 0.05
+    # the fine preset reaches CoACD (and is recorded), and an override on top of it
+    rep = import_mesh(path, "fat_bracket", mass_kg=0.05, collision="fine", coacd_settings={"threshold": 0.03})
+    assert seen[-1] == {**build.COACD_SETTINGS, **FINE_COACD_SETTINGS, "threshold": 0.03}
+    meta = json.loads((rep.folder / "meta.json").read_text())
+    assert meta["collision"]["settings"]["preprocess_resolution"] == FINE_COACD_SETTINGS["preprocess_resolution"]
+    assert meta["source"]["collision"] == "fine"
+    assert any("--coacd-threshold" in w for w in rep.warnings)
+
+
+def test_import_command_collision_options(monkeypatch):
+    import sbgrasp.assets.importer as importer
+    from sbgrasp.assets.commands import register
+
+    calls = []
+    monkeypatch.setattr(importer, "import_mesh", lambda *a, **kw: calls.append(kw))
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["assets", "import", "m.stl", "--name", "m"])
+    assert args.func(args) == 0
+    assert calls[-1]["collision"] == "default" and calls[-1]["coacd_settings"] is None
+    args = parser.parse_args(["assets", "import", "m.stl", "--name", "m", "--collision", "fine",
+                              "--coacd-threshold", "0.03"])
+    assert args.func(args) == 0
+    assert calls[-1]["collision"] == "fine" and calls[-1]["coacd_settings"] == {"threshold": 0.03}
+
+
+@pytest.mark.slow
+def test_fine_collision_on_a_scissor_like_part(user_library, tmp_path):
+    """A ring handle with a 2 mm blade (real CoACD, about 25 s). Measured (coacd 1.0.14): the library's
+    settings give 1.17x the mesh volume (the real YCB scissors: 1.18x), the fine preset 1.07x; when
+    CoACD remeshes the input (what it does to meshes it finds non-manifold, e.g. scans) the blade
+    inflates to 2.09x, and the fine preset's finer remeshing brings that to 1.43x."""
+    import trimesh
+
+    from sbgrasp.assets.importer import COLLISION_RATIO_RANGE
+
+    ring = trimesh.creation.torus(0.015, 0.003, major_sections=40, minor_sections=12)
+    blade = _box([0.12, 0.006, 0.002])
+    blade.apply_translation([0.075, 0.0, 0.0])
+    path = tmp_path / "scissor.stl"
+    trimesh.boolean.union([ring, blade], engine="manifold").export(path)
+
+    def warned(rep):
+        return any("collision hulls are" in w and f"{rep.collision_volume_ratio:.2f}x" in w for w in rep.warnings)
+
+    lo, hi = COLLISION_RATIO_RANGE
+    coarse = import_mesh(path, "scissor", mass_kg=0.05)
+    fine = import_mesh(path, "scissor", mass_kg=0.05, collision="fine")
+    assert fine.collision_volume_ratio < coarse.collision_volume_ratio - 0.05
+    assert lo <= fine.collision_volume_ratio <= hi and not warned(fine), fine.warnings
+    assert warned(coarse) == (coarse.collision_volume_ratio > hi)
+    force_remesh = {"preprocess_mode": "on"}
+    coarse = import_mesh(path, "scissor", mass_kg=0.05, coacd_settings=force_remesh)
+    assert coarse.collision_volume_ratio > 1.5 and warned(coarse), coarse.warnings
+    fine = import_mesh(path, "scissor", mass_kg=0.05, collision="fine", coacd_settings=force_remesh)
+    assert fine.collision_volume_ratio < coarse.collision_volume_ratio - 0.3

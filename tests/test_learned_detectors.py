@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-torch = pytest.importorskip("torch")
+import torch
 
 NAMES = ("baseline", "full", "full+fs", "full+obs")
 
@@ -27,7 +27,9 @@ def _inp(observation):
 
 @pytest.fixture(scope="session")
 def tiny_weights(tmp_path_factory):
-    """Untrained tiny-preset weights, biased so that seeds are graspable (and points foreground)."""
+    """Untrained tiny-preset weights, biased so that seeds are graspable (and points foreground),
+    with a constant 90 mm predicted width: the random widths of an untrained head clip to 0, and
+    zero-width grasps all collide, so collision detection would leave nothing to check."""
     from sbgrasp.nn.checkpoint import save_checkpoint
     from sbgrasp.nn.models import build_model, make_config
 
@@ -41,6 +43,9 @@ def tiny_weights(tmp_path_factory):
                 m.fg_head[-1].bias[:] = torch.tensor([-5.0, 5.0])
             else:
                 m.approach.net[-1].bias[:2] = torch.tensor([-5.0, 5.0])
+                A = m.operation.num_angles  # operation head outputs: scores, angle logits, widths (A each)
+                m.operation.net[-1].weight[2 * A:] = 0.0
+                m.operation.net[-1].bias[2 * A:] = 0.09
         paths[v] = save_checkpoint(d / f"{v}_tiny.pt", m, dataset_manifest_hash="test")
     return paths
 
@@ -52,10 +57,17 @@ def _detector(name, w, **kw):
     return load_detector(name, weights=w[variant], seg_weights=w["seg"], **kw)
 
 
-def _check(g):
+#: the shipped weights give 84-329 grasps on the 3-object observation (CD on / off); far fewer means broken weights
+SHIPPED_MIN_GRASPS = 20
+
+
+def _check(g, min_grasps: int = 1):
+    """A valid, score-sorted (N, 17) grasp array with at least ``min_grasps`` rows (an empty one fails)."""
     from sbgrasp.grasp import validate_grasp_array
 
     assert g.ndim == 2 and g.shape[1] == 17
+    assert len(g) >= min_grasps, f"{len(g)} grasps, expected at least {min_grasps}"
+    assert np.all(np.isfinite(g)), "non-finite grasp values"
     validate_grasp_array(g, rotation_tol=1e-2)
     assert np.all(np.diff(g[:, 0]) <= 1e-12), "not score-sorted"
     assert np.all((g[:, 1] >= 0) & (g[:, 1] <= 0.1))
@@ -73,9 +85,8 @@ def test_detector_returns_valid_sorted_grasps_and_cd_switch_changes_output(name,
     off = _detector(name, tiny_weights, collision_detection=False).detect(inp)
     on_det = _detector(name, tiny_weights)  # CD on by default
     on = on_det.detect(inp)
-    _check(off)
+    _check(off, min_grasps=20)  # 48 seeds, one grasp each
     _check(on)
-    assert len(off) > 0
     assert len(on) < len(off), "collision detection removed nothing"
     t = on_det.inner.last_timing
     assert set(t) == {"preprocess", "network", "decode", "cd"} and all(v >= 0 for v in t.values())
@@ -153,7 +164,7 @@ def test_detect_cli_writes_grasps_and_picture(tiny_weights, observation, tmp_pat
     info = run_detect("full", tmp_path / "out", observation=str(f), top=10)
     g = load_grasps(tmp_path / "out" / "grasps.npy")
     _check(g)
-    assert info["grasps"] == len(g)
+    assert info["grasps"] == len(g) <= 10
     from PIL import Image
 
     im = np.asarray(Image.open(tmp_path / "out" / "grasps.png"))
@@ -175,7 +186,7 @@ def test_shipped_weights(name, observation):
 
     det = load_detector(name)
     g = det.detect(_inp(observation))
-    _check(g)
+    _check(g, min_grasps=SHIPPED_MIN_GRASPS)
     for v in need:
         assert weights_path(v).stat().st_size < 5e6
 

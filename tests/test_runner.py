@@ -147,3 +147,49 @@ def test_video_mp4_decodes(tmp_path, gss):
     assert len(frames) == trial["video_frames"] >= 10
     assert all(f.size == 320 * 240 * 3 for f in frames)
     assert "trial0000.mp4" in (out / "report.md").read_text()
+
+
+def test_resume_with_more_trials_records_the_new_count_and_counts_finished_trials(tmp_path, gss, monkeypatch):
+    """--resume with a larger --trials extends the run: config.json says how many trials were asked
+    for now, and the progress bar starts from the finished trials' attempts (not from zero)."""
+    import sbgrasp.trials.runner as runner
+
+    monkeypatch.setenv("SBGRASP_INLINE", "1")
+    out = tmp_path / "extend"
+    proto = _isolated(gss[:2])
+    det = "tests.crashing_detectors:empty_detector"  # no grasp: one quick no_grasp attempt per trial
+    run_trials(proto, det, RunOptions(out_dir=str(out), limit=1, progress=False, report=False))
+    assert json.loads((out / "config.json").read_text())["trials_requested"] == 1
+    with pytest.raises(FileExistsError, match="--resume"):
+        run_trials(proto, det, RunOptions(out_dir=str(out), limit=2, progress=False, report=False))
+
+    seen = {}
+
+    class Recording(runner._Progress):
+        def __init__(self, total, done, kind, enabled=True, finished=None):
+            seen.update(total=total, done=done, finished=finished)
+            super().__init__(total, done, kind, enabled=False, finished=finished)
+            seen["progress"] = self
+
+    monkeypatch.setattr(runner, "_Progress", Recording)
+    summary = run_trials(proto, det, RunOptions(out_dir=str(out), limit=2, resume=True, progress=True, report=False))
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["trials_requested"] == 2
+    assert cfg["resumes"][-1]["trials_finished_before"] == 1 and cfg["resumes"][-1]["trials_requested"] == 2
+    assert seen["total"] == 2 and seen["done"] == 1
+    assert seen["finished"]["attempts"] == 1 and seen["finished"]["successes"] == 0
+    assert seen["progress"].attempts == 2  # the finished trial's attempt plus the resumed one's
+    assert summary["trials"] == 2 and summary["attempts"] == 2
+
+
+def test_run_options_are_checked_before_any_work(tmp_path, gss):
+    for kw, match in (({"limit": -3}, "limit"), ({"limit": 0}, "limit"), ({"workers": 0}, "workers")):
+        with pytest.raises(ValueError, match=match):
+            run_trials(_isolated(gss[:1]), "oracle", RunOptions(out_dir=str(tmp_path / "x"), progress=False, **kw))
+    f = tmp_path / "file"
+    f.write_text("x")
+    with pytest.raises(FileExistsError, match="is a file"):
+        run_trials(_isolated(gss[:1]), "oracle", RunOptions(out_dir=str(f), progress=False))
+    with pytest.raises(NotADirectoryError, match="is a file"):
+        run_trials(_isolated(gss[:1]), "oracle", RunOptions(out_dir=str(f / "sub"), progress=False))
+    assert not (tmp_path / "x").exists()

@@ -8,8 +8,6 @@ import numpy as np
 import pytest
 import torch
 
-pytest.importorskip("torch")
-
 
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory):
@@ -108,7 +106,7 @@ def test_cli_train_and_corrupt_resume(tiny_data, tmp_path, capsys):
     rc = main(["train", "--model", "full", "--preset", "tiny", "--data", str(tiny_data), "--out", str(out),
                "--epochs", "1", "--max-frames", "1", "--no-progress", "--resume"])
     assert rc == 2
-    assert "cannot read checkpoint" in capsys.readouterr().out
+    assert "cannot read checkpoint" in capsys.readouterr().err
 
 
 def test_batch_to_labels_pads_and_scores():

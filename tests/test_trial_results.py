@@ -266,9 +266,12 @@ def test_summary_figures_on_hand_built_clutter(tmp_path):
     assert (gss["attempts"], gss["successes"]) == (8, 6) and gss["sr"] == pytest.approx(0.75)
     assert list(s["per_scale_class"]) == ["GSS", "GDS", "large"]
     assert s["per_scale_class"]["GDS"]["sr"] == 1.0 and s["per_scale_class"]["large"]["attempts"] == 1
-    assert s["per_object"]["key"] == pytest.approx({"attempts": 3, "successes": 2, "sr": 2 / 3,
-                                                    "sr_ci95": list(s["per_object"]["key"]["sr_ci95"]),
-                                                    "scale_class": "GSS"})
+    key = s["per_object"]["key"]
+    # leaf by leaf: pytest.approx() refuses nested containers (pytest 9.2)
+    assert set(key) == {"attempts", "successes", "sr", "sr_ci95", "scale_class"}
+    assert (key["attempts"], key["successes"], key["scale_class"]) == (3, 2, "GSS")
+    assert key["sr"] == pytest.approx(2 / 3)
+    assert key["sr_ci95"] == pytest.approx([0.2077, 0.9385], abs=1e-4)  # Wilson 95% interval of 2/3
     assert s["attempts_without_target"] == 1
     t = s["timing"]
     assert t["mean_s"]["motion"] == pytest.approx(0.5)

@@ -15,14 +15,16 @@ from sbgrasp.assets.catalogue import SCALE_CLASSES, SPLITS
 
 
 def register(subparsers) -> argparse.ArgumentParser:
+    from sbgrasp.cli import needs_subcommand, non_negative_float, positive_float, positive_int
+
     p = subparsers.add_parser("assets", help="object library: build, list, gallery, import",
                               description="The YCB-like object library (shipped) and user imports.")
     sub = p.add_subparsers(dest="assets_command", metavar="SUBCOMMAND")
-    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+    p.set_defaults(func=needs_subcommand(p))
 
     b = sub.add_parser("build", help="(re)build the shipped library from the procedural families")
     b.add_argument("--only", nargs="+", metavar="NAME", help="object names or patterns ('mug*'); default: all")
-    b.add_argument("--jobs", type=int, default=1, help="parallel worker processes (default 1)")
+    b.add_argument("--jobs", type=positive_int, default=1, help="parallel worker processes (default 1)")
     b.add_argument("--out", default=None, help="output folder (default: the shipped sim_assets/objects)")
     b.set_defaults(func=run_build)
 
@@ -38,23 +40,29 @@ def register(subparsers) -> argparse.ArgumentParser:
     g.add_argument("--scale-class", choices=SCALE_CLASSES, default=None)
     g.add_argument("--split", choices=SPLITS, default=None)
     g.add_argument("--canonical-only", action="store_true")
-    g.add_argument("--cols", type=int, default=10)
-    g.add_argument("--tile", type=int, default=192, help="tile size in pixels")
+    g.add_argument("--cols", type=positive_int, default=10, help="tiles per row (default 10)")
+    g.add_argument("--tile", type=positive_int, default=192, help="tile size in pixels (default 192)")
     g.set_defaults(func=run_gallery)
 
     im = sub.add_parser("import", help="import a mesh (OBJ/STL/PLY/GLB) into the user library")
     im.add_argument("mesh", metavar="MESH")
     im.add_argument("--name", required=True)
-    im.add_argument("--mass", type=float, default=None, metavar="KG",
+    im.add_argument("--mass", type=positive_float, default=None, metavar="KG",
                     help="mass in kg (default: volume x 500 kg/m^3)")
-    im.add_argument("--scale", type=float, default=1.0, help="extra scale factor after the unit conversion")
+    im.add_argument("--scale", type=positive_float, default=1.0, help="extra scale factor after the unit conversion")
     im.add_argument("--units", choices=("auto", "m", "cm", "mm"), default="auto",
                     help="file units (default: guessed from the bounding box)")
-    im.add_argument("--friction", type=float, default=0.8, help="lateral friction (default 0.8)")
+    im.add_argument("--friction", type=non_negative_float, default=0.8, help="lateral friction (default 0.8)")
     im.add_argument("--scale-class", choices=SCALE_CLASSES, default=None,
                     help="override the scale class guessed from the box")
     im.add_argument("--ycb-name", default="", help="YCB counterpart, if any (e.g. 025_mug)")
     im.add_argument("--force", action="store_true", help="allow shadowing a shipped object's name")
+    im.add_argument("--collision", choices=("default", "fine"), default="default",
+                    help="convex decomposition: the library's settings, or 'fine' (CoACD threshold 0.02, "
+                         "remesh resolution 100, up to 48 hulls; slower) when the import warns that the "
+                         "collision volume is off")
+    im.add_argument("--coacd-threshold", type=float, default=None, metavar="T",
+                    help="CoACD concavity threshold, 0.01-1 (default 0.05, 'fine' 0.02; lower = finer)")
     im.set_defaults(func=run_import)
     return p
 
@@ -63,7 +71,10 @@ def run_build(args) -> int:
     from pathlib import Path
 
     from sbgrasp.assets.build import build_library
+    from sbgrasp.cli import check_output_dir
 
+    if args.out:
+        check_output_dir(args.out)
     manifest = build_library(only=args.only, jobs=max(1, int(args.jobs)),
                              out_root=Path(args.out) if args.out else None,
                              log=lambda s: print(s, flush=True))
@@ -102,11 +113,12 @@ def run_list(args) -> int:
 
 def run_gallery(args) -> int:
     from sbgrasp.assets.gallery import render_gallery
+    from sbgrasp.cli import UserError, check_output_file
 
+    check_output_file(args.out, "OUT.png")
     objs = _selected(args)
     if not objs:
-        print("no objects match", file=sys.stderr)
-        return 1
+        raise UserError("no objects match the --scale-class / --split / --canonical-only selection")
     out = render_gallery(args.out, objs, cols=args.cols, tile_px=args.tile)
     print(f"wrote {out} ({len(objs)} objects)")
     return 0
@@ -117,5 +129,7 @@ def run_import(args) -> int:
 
     import_mesh(args.mesh, args.name, mass_kg=args.mass, scale=args.scale, units=args.units,
                 friction=args.friction, force=args.force, scale_class=args.scale_class,
-                ycb_name=args.ycb_name, log=lambda s: print(s, flush=True))
+                ycb_name=args.ycb_name, collision=args.collision,
+                coacd_settings=None if args.coacd_threshold is None else {"threshold": args.coacd_threshold},
+                log=lambda s: print(s, flush=True))
     return 0

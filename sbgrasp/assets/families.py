@@ -1,7 +1,8 @@
 """Procedural YCB-like object families (geometry only, millimetres, manifold3d solids).
 
 Every family is a :class:`Family`: a YCB counterpart, a scale class, the real
-object's size and mass (``/work/shared/spec/objects.md``), a colour, default
+object's size and mass (bounding box and mass of the YCB object set as published
+with it: Calli et al., "The YCB Object and Model Set", ICAR 2015), a colour, default
 shape parameters and a variant sampler. ``Family.make(params)`` returns a
 ``manifold3d.Manifold`` in millimetres; :mod:`sbgrasp.assets.build` scales it
 to metres, centres it on its bounding box and derives everything else.

@@ -8,29 +8,66 @@ from pathlib import Path
 
 
 def register(sub) -> None:
+    from sbgrasp.cli import needs_subcommand
+
     b = sub.add_parser("bench", help="regression benchmarks: run a suite, check it against the reference")
     bs = b.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
     r = bs.add_parser("run", help="measure a suite's figures into OUT/figures.json")
-    r.add_argument("--suite", default="ci")
-    r.add_argument("--out", required=True)
+    r.add_argument("--suite", default="ci", metavar="NAME|FILE",
+                   help="a suite name in benchmarks/suites (ci: the CI regression suite, full: the paper-scale "
+                        "protocols) or a suite JSON file (default ci)")
+    r.add_argument("--out", required=True, help="output folder (figures.json, runs/, ap/); a rerun resumes its runs")
     r.set_defaults(func=run_cmd)
-    c = bs.add_parser("check", help="compare measured figures with the stored reference (non-zero exit on regression)")
-    c.add_argument("dir", help="the --out of `bench run`")
+    c = bs.add_parser("check", help="compare measured figures with the stored reference (exit 1 on a regression)")
+    c.add_argument("dir", metavar="DIR", help="the --out of `bench run`")
     c.add_argument("--against", help="reference JSON (default benchmarks/reference/<suite>.json)")
     c.set_defaults(func=check_cmd)
     u = bs.add_parser("update", help="make measured figures the new reference, recording why")
-    u.add_argument("dir")
+    u.add_argument("dir", metavar="DIR", help="the --out of `bench run`")
     u.add_argument("--why", required=True, help="the intended change that moved the figures")
     u.add_argument("--reference", help="reference JSON to write (default benchmarks/reference/<suite>.json)")
     u.set_defaults(func=update_cmd)
-    b.set_defaults(func=lambda args: (b.print_help(), 2)[1])
+    b.set_defaults(func=needs_subcommand(b))
+
+
+def _load_suite(name_or_path: str):
+    from sbgrasp.bench.suite import SuiteError, load_suite
+    from sbgrasp.cli import UserError
+
+    p = Path(name_or_path)
+    if p.is_dir():
+        raise UserError(f"--suite {name_or_path} is a folder; give a suite name or a suite JSON file")
+    try:
+        return load_suite(name_or_path)
+    except SuiteError:
+        raise
+    except (AttributeError, TypeError, ValueError) as exc:  # e.g. a JSON list instead of an object
+        raise UserError(f"suite {name_or_path}: malformed suite ({' '.join(str(exc).split())}); "
+                        "expected a JSON object with name, quality, probes, ...") from exc
+
+
+def _figures(run_dir: str) -> dict:
+    """OUT/figures.json of `bench run`, checked enough for check / update."""
+    from sbgrasp.bench.check import load_json
+    from sbgrasp.cli import UserError, check_input_dir
+
+    check_input_dir(run_dir, "DIR", "folder (the --out of `sbgrasp bench run`)")
+    path = Path(run_dir) / "figures.json"
+    if not path.is_file():
+        raise UserError(f"{run_dir} has no figures.json; is it the --out of `sbgrasp bench run` (finished)?")
+    figures = load_json(path)
+    if not isinstance(figures, dict) or not isinstance(figures.get("suite"), str):
+        raise UserError(f"{path} is not a `bench run` figures file (no 'suite' entry)")
+    return figures
 
 
 def run_cmd(args) -> int:
     from sbgrasp.bench.run import run_suite
-    from sbgrasp.bench.suite import load_suite
+    from sbgrasp.cli import check_output_dir
 
-    figures = run_suite(load_suite(args.suite), args.out)
+    suite = _load_suite(args.suite)
+    check_output_dir(args.out)
+    figures = run_suite(suite, args.out)
     print(f"wrote {Path(args.out) / 'figures.json'} ({len(figures['quality'])} quality figures, "
           f"{len(figures.get('speed', {}).get('probes', {}))} speed probes)")
     return 0
@@ -44,11 +81,13 @@ def _reference_path(suite_name: str, given: str | None) -> Path:
 
 def check_cmd(args) -> int:
     from sbgrasp.bench.check import check, format_table, load_json, write_check_report
-    from sbgrasp.bench.suite import load_suite
+    from sbgrasp.cli import UserError
 
-    figures = load_json(Path(args.dir) / "figures.json")
-    suite = load_suite(figures["suite"])
+    figures = _figures(args.dir)
+    suite = _load_suite(figures["suite"])
     reference = load_json(_reference_path(figures["suite"], args.against))
+    if not isinstance(reference, dict):
+        raise UserError(f"reference {_reference_path(figures['suite'], args.against)} is not a JSON object")
     verdicts = check(figures, reference, suite.alpha, suite.speed_tolerance)
     print(format_table(verdicts))
     md = write_check_report(verdicts, figures, reference, Path(args.dir))
@@ -58,9 +97,13 @@ def check_cmd(args) -> int:
 
 
 def update_cmd(args) -> int:
-    from sbgrasp.bench.check import load_json
+    from sbgrasp.cli import UserError, check_output_file
 
-    figures = load_json(Path(args.dir) / "figures.json")
+    if not args.why.strip():
+        raise UserError("--why must say which intended change moved the figures")
+    figures = _figures(args.dir)
+    if args.reference:
+        check_output_file(args.reference, "--reference")
     ref = dict(figures)
     ref["why"] = args.why
     ref["updated"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")

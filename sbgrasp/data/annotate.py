@@ -2,7 +2,8 @@
 
 For each object: ``num_points`` surface points (farthest-point sampled from a
 dense seeded surface sample), and for each point the dense grid of
-300 approach views x 12 in-plane angles x 4 depths (``../shared/spec/method.md``):
+300 approach views x 12 in-plane angles x 4 depths (the grasp grid of GraspNet-1Billion,
+Fang et al., CVPR 2020, and of its GraspNet-baseline code):
 
 * the grasp frame of (point p, view v, angle k, depth d) has its origin at p and
   rotation ``rotation_from_approach(-views[v], k * pi / 12)`` (object frame);

@@ -8,6 +8,8 @@ from sbgrasp.data.presets import PRESETS
 
 
 def register(subparsers) -> None:
+    from sbgrasp.cli import needs_subcommand, non_negative_int, positive_int
+
     p = subparsers.add_parser("data", help="synthetic GraspNet-style dataset: generate, SBL histogram")
     sub = p.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
 
@@ -24,12 +26,13 @@ def register(subparsers) -> None:
     )
     g.add_argument("--config", default="default", choices=PRESETS, help="preset")
     g.add_argument("--out", required=True, help="output folder")
-    g.add_argument("--workers", type=int, default=max(1, min(2, os.cpu_count() or 1)),
+    g.add_argument("--workers", type=positive_int, default=max(1, min(2, os.cpu_count() or 1)),
                    help="processes for labelling and scenes (default: min(2, cores))")
     g.add_argument("--cache", default=None, help="label cache folder (default: $SBGRASP_CACHE/grasp_labels "
                                                  "or ~/.cache/sbgrasp/grasp_labels)")
-    g.add_argument("--max-scenes", type=int, default=None, help="stop after this many new scenes (partial run)")
-    g.add_argument("--seed", type=int, default=None, help="override the preset's seed")
+    g.add_argument("--max-scenes", type=non_negative_int, default=None,
+                   help="stop after this many new scenes (partial run; 0: labels only)")
+    g.add_argument("--seed", type=non_negative_int, default=None, help="override the preset's seed")
     g.add_argument("--no-progress", action="store_true", help="no progress bars")
     g.set_defaults(func=_generate)
 
@@ -41,13 +44,17 @@ def register(subparsers) -> None:
     h.add_argument("--out", default=None, help="output JSON (default: DATA/sbl_histogram.json)")
     h.add_argument("--no-progress", action="store_true")
     h.set_defaults(func=_histogram)
-    p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
+    p.set_defaults(func=needs_subcommand(p))
 
 
 def _generate(args) -> int:
+    from sbgrasp.cli import check_output_dir
     from sbgrasp.data.generate import generate_dataset
     from sbgrasp.data.presets import preset
 
+    check_output_dir(args.out)
+    if args.cache:
+        check_output_dir(args.cache, "--cache")
     cfg = preset(args.config)
     if args.seed is not None:
         cfg = cfg.replace(seed=int(args.seed))
@@ -62,10 +69,13 @@ def _generate(args) -> int:
 def _histogram(args) -> int:
     from pathlib import Path
 
+    from sbgrasp.cli import check_input_dir, check_output_file
     from sbgrasp.data.histogram import HISTOGRAM_FILE, compute_histogram, save_histogram
 
-    hist = compute_histogram(args.data, split=args.split, progress=not args.no_progress)
+    check_input_dir(args.data, "--data", "dataset folder")
     out = Path(args.out) if args.out else Path(args.data) / HISTOGRAM_FILE
+    check_output_file(out, "--out")
+    hist = compute_histogram(args.data, split=args.split, progress=not args.no_progress)
     save_histogram(hist, out)
     w = hist["weights"]
     print(f"SBL histogram of {hist['frames']} frames -> {out}: counts {hist['counts']}, "

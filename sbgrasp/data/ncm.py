@@ -1,4 +1,5 @@
-"""Noisy-clean Mix (NcM, training only; ``../shared/spec/method.md``).
+"""Noisy-clean Mix (NcM, training only), the augmentation of Ma and Huang, *Towards Scale Balanced
+6-DoF Grasp Detection in Cluttered Scenes* (CoRL 2022).
 
 For each instance label of a frame (the table / background, label 0, included),
 keep that instance's noisy points with probability ``keep_noisy_p`` (0.75),

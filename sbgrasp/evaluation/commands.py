@@ -7,6 +7,8 @@ import json
 
 
 def register(subparsers) -> None:
+    from sbgrasp.cli import positive_int
+
     p = subparsers.add_parser(
         "eval-ap",
         help="AP of GraspNet-format grasps (graspnetAPI protocol + the AP_S/M/L scale variant)",
@@ -21,9 +23,10 @@ def register(subparsers) -> None:
     p.add_argument("--grasps", required=True, help="folder of <scene_id>/<frame:04d>.npy grasp files "
                    "(with --detector: where the detector's files are written; existing ones are kept)")
     p.add_argument("--detector", default=None,
-                   help="first run this detector (a registered name or NAME@WEIGHTS, e.g. "
-                        "full@runs/train/full/final.pt) on the test frames and write its grasp files")
-    p.add_argument("--threads", type=int, default=None, help="torch threads for --detector")
+                   help="first run this detector (a registered name such as antipodal, baseline, full, "
+                        "full+fs, full+obs; NAME@WEIGHTS, e.g. full@runs/train/full/final.pt; or "
+                        "module:callable; not a privileged one) on the test frames and write its grasp files")
+    p.add_argument("--threads", type=positive_int, default=None, help="torch threads for --detector")
     p.add_argument("--data", required=True, help="dataset folder (sbgrasp data generate --out)")
     p.add_argument("--split", choices=("seen", "similar", "novel"), default=None,
                    help="test split to score (default: all three)")
@@ -35,8 +38,16 @@ def register(subparsers) -> None:
 
 
 def _run(args) -> int:
+    from sbgrasp.cli import check_input_dir, check_output_dir, check_output_file
     from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate, format_report, save_report
 
+    check_input_dir(args.data, "--data", "dataset folder")
+    if args.detector:
+        check_output_dir(args.grasps, "--grasps")
+    else:
+        check_input_dir(args.grasps, "--grasps", "grasp folder")
+    if args.out:
+        check_output_file(args.out, "--out")
     if args.detector:
         from sbgrasp.evaluation.predict import load_for_evaluation, predict_dataset
 

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 
 def register(subparsers) -> None:
+    from sbgrasp.cli import non_negative_int, positive_float, positive_int
+
     t = subparsers.add_parser(
         "train", help="train a grasp model (baseline / full) or the OBS segmentation net (seg)",
         description="Adam + OneCycle (per iteration), BN momentum 0.5*0.5^(epoch//2) (floor 0.001); a checkpoint "
@@ -13,17 +17,19 @@ def register(subparsers) -> None:
     t.add_argument("--preset", default="cpu", choices=("cpu", "paper", "tiny"))
     t.add_argument("--data", required=True, help="dataset folder (sbgrasp data generate)")
     t.add_argument("--out", required=True, help="run folder")
-    t.add_argument("--epochs", type=int, default=None, help="default: 18 (paper), 6 (cpu), 2 (tiny)")
-    t.add_argument("--batch-size", type=int, default=2)
-    t.add_argument("--lr", type=float, default=1e-3)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--epochs", type=positive_int, default=None, help="default: 18 (paper), 6 (cpu), 2 (tiny)")
+    t.add_argument("--batch-size", type=positive_int, default=2, help="frames per batch (default 2)")
+    t.add_argument("--lr", type=positive_float, default=1e-3, help="peak learning rate of OneCycle (default 1e-3)")
+    t.add_argument("--seed", type=non_negative_int, default=0, help="seed of the weights and the batches (default 0)")
     t.add_argument("--no-mscg", action="store_true", help="full: single-radius crop, no gate (ablation)")
     t.add_argument("--no-sbl", action="store_true", help="full: no SBL weights (ablation)")
     t.add_argument("--no-ncm", action="store_true", help="full: noisy data only (ablation)")
     t.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
-    t.add_argument("--max-frames", type=int, default=None, help="only the first frames of the split (quick runs)")
-    t.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
-    t.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (default 0: load in-process)")
+    t.add_argument("--max-frames", type=positive_int, default=None,
+                   help="only the first frames of the split (quick runs)")
+    t.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads (default 1)")
+    t.add_argument("--workers", type=non_negative_int, default=0,
+                   help="DataLoader worker processes (default 0: load in-process)")
     t.add_argument("--device", default="cpu", help="torch device, e.g. cuda (default cpu)")
     t.add_argument("--keep-epochs", action="store_true", help="also keep each epoch's model as OUT/epoch_NNN.pt")
     t.add_argument("--no-progress", action="store_true")
@@ -34,21 +40,37 @@ def register(subparsers) -> None:
         description="Writes OUT/grasps.npy (GraspNet N x 17, camera frame, score-sorted) and OUT/grasps.png: the "
                     "top grasps drawn on the RGB image, coloured by width class (small < 0.04 m red, medium < "
                     "0.07 m green, large blue), like the paper's Figure 7.")
-    d.add_argument("--detector", required=True, help="registered name (baseline, full, full+fs, full+obs, ...)")
+    d.add_argument("--detector", required=True,
+                   help="registered name (antipodal, baseline, full, full+fs, full+obs, ...), NAME@WEIGHTS or "
+                        "module:callable")
     src = d.add_mutually_exclusive_group(required=True)
     src.add_argument("--observation", help=".npz with depth, intrinsics, cam_pose (and rgb)")
-    src.add_argument("--scene-seed", type=int, help="render a fresh scene with the gymnasium env")
+    src.add_argument("--scene-seed", type=non_negative_int, help="render a fresh scene with the gymnasium env")
     d.add_argument("--clutter", action="store_true", help="fresh scene: cluttered (default: the env's default)")
     d.add_argument("--out", required=True)
-    d.add_argument("--top", type=int, default=20, help="grasps drawn (default 20)")
+    d.add_argument("--top", type=positive_int, default=20, help="grasps drawn (default 20)")
     d.add_argument("--no-cd", action="store_true", help="learned detectors: collision detection off")
-    d.add_argument("--threads", type=int, default=1)
+    d.add_argument("--threads", type=positive_int, default=1, help="torch CPU threads (default 1)")
     d.set_defaults(func=_detect)
 
 
 def _train(args) -> int:
+    from sbgrasp.cli import UserError, check_input_dir, check_output_dir
     from sbgrasp.nn.checkpoint import CheckpointError
     from sbgrasp.training.trainer import TrainConfig, train
+
+    check_input_dir(args.data, "--data", "dataset folder")
+    check_output_dir(args.out)
+    if args.device != "cpu":
+        import torch
+
+        try:
+            dev = torch.device(args.device)
+        except (RuntimeError, ValueError) as exc:
+            raise UserError(f"--device {args.device!r} is not a torch device ({' '.join(str(exc).split())})") from exc
+        if dev.type == "cuda" and not torch.cuda.is_available():
+            raise UserError(f"--device {args.device}: CUDA is not available on this machine (torch "
+                            f"{torch.__version__}); use --device cpu")
 
     epochs = args.epochs if args.epochs is not None else {"paper": 18, "cpu": 6, "tiny": 2}[args.preset]
     tc = TrainConfig(model=args.model, preset=args.preset, data=args.data, out=args.out, epochs=epochs,
@@ -58,9 +80,13 @@ def _train(args) -> int:
                      workers=args.workers, device=args.device)
     try:
         s = train(tc, resume=args.resume)
-    except CheckpointError as exc:
-        print(f"error: {exc}")
-        return 2
+    except CheckpointError as exc:  # a user error (exit 2), in one short line: torch's text runs to a paragraph
+        import re
+
+        text = " ".join(str(exc).split())
+        m = re.search(r"[.!?](\s|$)", text)
+        hint = " (--resume continues from OUT/last.pt: remove it to start again)" if args.resume else ""
+        raise UserError((text[: m.start()] if m else text) + hint) from exc
     fl = s["final_losses"]
     print(f"[train] done: {s['epochs']} epochs, {s['wall_time_s']:.1f} s; final loss {fl.get('loss', float('nan')):.4f} "
           f"-> {args.out}/final.pt")
@@ -68,8 +94,44 @@ def _train(args) -> int:
 
 
 def _detect(args) -> int:
+    from sbgrasp.cli import check_output_dir
+    from sbgrasp.detectors.registry import load_detector
     from sbgrasp.training.detect import run_detect
+
+    check_output_dir(args.out)
+    if args.observation is not None:
+        _check_observation(args.observation)
+    learned = args.detector in ("baseline", "full", "full+fs", "full+obs")
+    # fail fast on a bad spec, before a scene is rendered (learned weights are cached for the real load)
+    load_detector(args.detector, **({"collision_detection": not args.no_cd} if learned else {}))
 
     run_detect(args.detector, out=args.out, observation=args.observation, scene_seed=args.scene_seed,
                clutter=args.clutter, top=args.top, collision_detection=not args.no_cd, threads=args.threads)
     return 0
+
+
+def _check_observation(path: str) -> None:
+    """``detect --observation``: an .npz with depth, intrinsics and cam_pose."""
+    import zipfile
+
+    import numpy as np
+
+    from sbgrasp.cli import UserError
+
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"--observation {path}: no such file" if not p.exists()
+                        else f"--observation {path} is a folder")
+    try:
+        z = np.load(p, allow_pickle=False)
+        keys = set(z.files) if hasattr(z, "files") else None
+        if hasattr(z, "close"):
+            z.close()
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise UserError(f"--observation {path} is not a readable .npz file ({type(exc).__name__})") from exc
+    if keys is None:
+        raise UserError(f"--observation {path} holds one array; expected an .npz with depth, intrinsics, cam_pose")
+    missing = [k for k in ("depth", "intrinsics", "cam_pose") if k not in keys]
+    if missing:
+        raise UserError(f"--observation {path} lacks {', '.join(missing)} "
+                        f"(it has: {', '.join(sorted(keys)) or 'nothing'})")

@@ -97,7 +97,13 @@ def _worker_main(conn, job: Job) -> None:
 
 
 class WorkerCrash(RuntimeError):
-    pass
+    """A worker process could not start. The message is one line (the worker's error); ``detail``
+    holds the worker's whole traceback."""
+
+    def __init__(self, message: str, detail: str = ""):
+        last = [line for line in str(detail).strip().splitlines() if line.strip()]
+        super().__init__(f"{message}: {last[-1].strip()}" if last else message)
+        self.detail = detail
 
 
 def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
@@ -172,7 +178,7 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
                         spawn()  # the replacement asks for work when it is ready
                     continue
                 if kind == "fatal":
-                    raise WorkerCrash(f"a worker could not start:\n{payload}")
+                    raise WorkerCrash("a worker could not start", payload)
                 if kind == "ready":
                     feed(conn)
                 elif kind == "attempt":
@@ -229,7 +235,7 @@ def _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries) -> Non
                     raise EOFError
                 kind, index, payload = parent.recv()
                 if kind == "fatal":
-                    raise WorkerCrash(f"the worker could not start:\n{payload}")
+                    raise WorkerCrash("the worker could not start", payload)
                 if kind in ("ready", "trial", "error"):
                     if kind == "trial":
                         payload["retries"] = retries.get(index, 0)

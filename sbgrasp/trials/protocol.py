@@ -64,20 +64,7 @@ class Protocol:
     description: str = ""
 
     def __post_init__(self):
-        if self.kind not in KINDS:
-            raise ProtocolError(f"protocol kind must be one of {KINDS}, got {self.kind!r}")
-        if self.select not in ("top", "top_reachable"):
-            raise ProtocolError(f"select must be 'top' or 'top_reachable', got {self.select!r}")
-        if self.objects is not None:
-            object.__setattr__(self, "objects", tuple(self.objects))
-        object.__setattr__(self, "num_objects", tuple(int(x) for x in self.num_objects))
-        for name in ("poses_per_object", "attempts_per_trial", "scenes", "max_attempts", "max_candidates"):
-            if int(getattr(self, name)) < 1:
-                raise ProtocolError(f"{name} must be at least 1")
-        if self.max_consecutive_failures is not None and int(self.max_consecutive_failures) < 1:
-            raise ProtocolError("max_consecutive_failures must be at least 1 (or null)")
-        if not (self.repeat_distance_m > 0 and 0 < self.repeat_angle_deg <= 180):
-            raise ProtocolError("repeat_distance_m must be > 0 and repeat_angle_deg in (0, 180]")
+        _validate_fields(self)
 
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
@@ -86,29 +73,224 @@ class Protocol:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Protocol":
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - known)
+    def from_dict(cls, d: dict, *, check_settings: bool = True) -> "Protocol":
+        """A protocol from its JSON object; every field is checked (:class:`ProtocolError` names the
+        field). ``check_settings``: also check the ``camera`` / ``physics`` / ``gripper`` /
+        ``attempt`` overrides and the noise model against the simulator's settings (imports it)."""
+        if not isinstance(d, dict):
+            raise ProtocolError(f"a protocol must be a JSON object (field name -> value), got {_json_type(d)}")
+        known = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(str(k) for k in set(d) - set(known))
         if unknown:
-            raise ProtocolError(f"unknown protocol field(s): {', '.join(unknown)}")
+            raise ProtocolError(f"unknown protocol field(s): {', '.join(unknown)}; known: {', '.join(known)}")
+        for required in ("name", "kind"):
+            if required not in d:
+                raise ProtocolError(f"field {required!r} is missing")
         try:
-            return cls(**d)
-        except TypeError as exc:
+            proto = cls(**d)
+        except TypeError as exc:  # not expected after the checks above; still a protocol error
             raise ProtocolError(f"bad protocol: {exc}") from exc
+        if check_settings:
+            validate_settings(proto)
+        return proto
 
     @classmethod
     def load(cls, path: str | Path) -> "Protocol":
+        """Read and completely validate a protocol file; errors name the file and the field."""
         path = Path(path)
+        if path.is_dir():
+            raise ProtocolError(f"protocol file {path} is a directory")
         if not path.is_file():
             raise ProtocolError(f"protocol file not found: {path}")
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as exc:
+            raise ProtocolError(f"protocol file {path} is not UTF-8 text ({exc.reason})") from exc
         except json.JSONDecodeError as exc:
             raise ProtocolError(f"protocol file {path} is not valid JSON: {exc}") from exc
-        return cls.from_dict(data)
+        except OSError as exc:
+            raise ProtocolError(f"cannot read protocol file {path}: {exc.strerror or exc}") from exc
+        try:
+            return cls.from_dict(data)
+        except ProtocolError as exc:
+            raise ProtocolError(f"protocol file {path}: {exc}") from exc
 
     def with_overrides(self, **kw) -> "Protocol":
         return dataclasses.replace(self, **{k: v for k, v in kw.items() if v is not None})
+
+
+LAYOUTS = ("pile", "packed")  # sbgrasp.sim.scenes.LAYOUTS (not imported: this module stays simulator-free)
+SELECTS = ("top", "top_reachable")
+SETTINGS_SECTIONS = ("camera", "physics", "gripper", "attempt")
+
+
+def _json_type(v) -> str:
+    if v is None:
+        return "null"
+    if isinstance(v, bool):
+        return f"a boolean ({str(v).lower()})"
+    if isinstance(v, str):
+        return f"a string ({v!r})"
+    if isinstance(v, (int, float)):
+        return f"a number ({v!r})"
+    if isinstance(v, (list, tuple)):
+        return "a list"
+    if isinstance(v, dict):
+        return "an object"
+    return type(v).__name__
+
+
+def _is_int(v) -> bool:
+    import numbers
+
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def _is_number(v) -> bool:
+    import math
+    import numbers
+
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(float(v))
+
+
+def _validate_fields(p: "Protocol") -> None:
+    """Type and range of every protocol field; normalises objects and num_objects to tuples."""
+    def bad(field_name: str, what: str, value) -> ProtocolError:
+        return ProtocolError(f"field {field_name!r} must be {what}, got {_json_type(value)}")
+
+    if not isinstance(p.name, str) or not p.name:
+        raise bad("name", "a non-empty string", p.name)
+    if p.kind not in KINDS:
+        raise ProtocolError(f"field 'kind' must be one of {', '.join(KINDS)}, got {_json_type(p.kind)}")
+    if not _is_int(p.seed) or p.seed < 0:
+        raise bad("seed", "a non-negative integer", p.seed)
+    object.__setattr__(p, "seed", int(p.seed))
+    if p.objects is not None:
+        if isinstance(p.objects, str):
+            raise ProtocolError(f"field 'objects' must be a list of object names (or null for the default set), "
+                                f"got a string ({p.objects!r}); write [{json.dumps(p.objects)}]")
+        if not isinstance(p.objects, (list, tuple)):
+            raise bad("objects", "a list of object names (or null for the default set)", p.objects)
+        if not p.objects:
+            raise ProtocolError("field 'objects' is an empty list; give object names, or null for the default set")
+        for i, name in enumerate(p.objects):
+            if not isinstance(name, str) or not name:
+                raise bad(f"objects[{i}]", "an object name (a string)", name)
+        dup = sorted({n for n in p.objects if list(p.objects).count(n) > 1})
+        if dup:
+            raise ProtocolError(f"field 'objects' names {', '.join(dup)} more than once")
+        object.__setattr__(p, "objects", tuple(p.objects))
+    for name in ("poses_per_object", "attempts_per_trial", "scenes", "max_attempts", "max_candidates"):
+        v = getattr(p, name)
+        if not _is_int(v) or v < 1:
+            raise bad(name, "a positive integer", v)
+        object.__setattr__(p, name, int(v))
+    no = p.num_objects
+    if _is_int(no):
+        no = (no, no)
+    if (isinstance(no, (str, bytes)) or not isinstance(no, (list, tuple)) or len(no) != 2
+            or not all(_is_int(x) for x in no)):
+        raise bad("num_objects", "[min, max] (two integers) or one integer", p.num_objects)
+    lo, hi = int(no[0]), int(no[1])
+    if not 1 <= lo <= hi:
+        raise ProtocolError(f"field 'num_objects' must be [min, max] with 1 <= min <= max, got [{lo}, {hi}]")
+    object.__setattr__(p, "num_objects", (lo, hi))
+    if p.layout not in LAYOUTS:
+        raise ProtocolError(f"field 'layout' must be one of {', '.join(LAYOUTS)}, got {_json_type(p.layout)}")
+    if not isinstance(p.noise, str) or not p.noise:
+        raise bad("noise", "a noise model name (a string)", p.noise)
+    for name in SETTINGS_SECTIONS:
+        v = getattr(p, name)
+        if not isinstance(v, dict):
+            raise bad(name, "an object (setting name -> value)", v)
+    if p.select not in SELECTS:
+        raise ProtocolError(f"field 'select' must be one of {', '.join(SELECTS)}, got {_json_type(p.select)}")
+    if not isinstance(p.skip_repeated_failures, bool):
+        raise bad("skip_repeated_failures", "true or false", p.skip_repeated_failures)
+    if not _is_number(p.repeat_distance_m) or p.repeat_distance_m <= 0:
+        raise bad("repeat_distance_m", "a number > 0 (metres)", p.repeat_distance_m)
+    if not _is_number(p.repeat_angle_deg) or not 0 < p.repeat_angle_deg <= 180:
+        raise bad("repeat_angle_deg", "a number in (0, 180] (degrees)", p.repeat_angle_deg)
+    if p.max_consecutive_failures is not None and (not _is_int(p.max_consecutive_failures)
+                                                   or p.max_consecutive_failures < 1):
+        raise bad("max_consecutive_failures", "a positive integer or null", p.max_consecutive_failures)
+    if not isinstance(p.description, str):
+        raise bad("description", "a string", p.description)
+
+
+def _check_section(section: str, overrides: dict, defaults: dict) -> None:
+    """Keys of a settings override exist; scalar values have the default's type."""
+    unknown = sorted(str(k) for k in overrides if k not in defaults)
+    if unknown:
+        raise ProtocolError(f"field {section!r}: unknown setting(s) {', '.join(unknown)}; "
+                            f"known: {', '.join(sorted(defaults))}")
+    for key, value in overrides.items():
+        default = defaults[key]
+        where = f"{section}.{key}"
+        if isinstance(default, bool):
+            if not isinstance(value, bool):
+                raise ProtocolError(f"field {where!r} must be true or false, got {_json_type(value)}")
+        elif _is_int(default) and not isinstance(default, float):
+            if not _is_int(value):
+                raise ProtocolError(f"field {where!r} must be an integer, got {_json_type(value)}")
+            if default >= 1 and value < 1:
+                raise ProtocolError(f"field {where!r} must be at least 1, got {value}")
+        elif isinstance(default, float) or (default is None and _is_number(value)):
+            if not _is_number(value):
+                raise ProtocolError(f"field {where!r} must be a finite number, got {_json_type(value)}")
+            # lengths, times, forces, coefficients: none of the defaults is negative, nor may an override be;
+            # the time step must stay positive
+            if (default is None or default >= 0) and value < 0:
+                raise ProtocolError(f"field {where!r} must not be negative, got {value}")
+            if key == "dt_s" and value <= 0:
+                raise ProtocolError(f"field {where!r} must be > 0 (seconds), got {value}")
+        elif isinstance(default, str):
+            if not isinstance(value, str):
+                raise ProtocolError(f"field {where!r} must be a string, got {_json_type(value)}")
+        elif isinstance(default, (list, tuple)):
+            if not isinstance(value, (list, tuple)) or len(value) != len(default):
+                raise ProtocolError(f"field {where!r} must be a list of {len(default)} values, "
+                                    f"got {_json_type(value)}")
+        elif isinstance(default, dict):
+            if not isinstance(value, dict):
+                raise ProtocolError(f"field {where!r} must be an object, got {_json_type(value)}")
+
+
+def validate_settings(protocol: "Protocol") -> None:
+    """Check the protocol's noise model and its ``camera`` / ``physics`` / ``gripper`` / ``attempt``
+    overrides against the simulator's settings, building them as the trial env does
+    (:func:`sbgrasp.trials.episode.make_env`). Raises :class:`ProtocolError` naming the field."""
+    from sbgrasp.sim.noise import NOISE_MODELS
+
+    if protocol.noise not in NOISE_MODELS:
+        raise ProtocolError(f"field 'noise' must be one of {', '.join(sorted(NOISE_MODELS))}, "
+                            f"got {protocol.noise!r}")
+    if not any(getattr(protocol, name) for name in SETTINGS_SECTIONS):
+        return
+    from sbgrasp.sim.attempt import AttemptConfig
+    from sbgrasp.sim.camera import CameraConfig
+    from sbgrasp.sim.cell import CellConfig, default_physics
+    from sbgrasp.sim.gripper import GripperConfig
+
+    base = CellConfig()
+    physics = default_physics()
+    builds = {
+        "camera": (base.camera.to_dict(), lambda o: CameraConfig.from_dict({**base.camera.to_dict(), **o})),
+        "physics": (physics.to_dict(), lambda o: dataclasses.replace(physics, **o)),
+        "gripper": (dataclasses.asdict(base.gripper),
+                    lambda o: GripperConfig(**{**dataclasses.asdict(base.gripper), **o})),
+        "attempt": (base.attempt.to_dict(), lambda o: AttemptConfig(**{**base.attempt.to_dict(), **o})),
+    }
+    for section in SETTINGS_SECTIONS:
+        overrides = getattr(protocol, section)
+        if not overrides:
+            continue
+        defaults, build = builds[section]
+        _check_section(section, overrides, defaults)
+        try:
+            build(overrides)
+        except (TypeError, ValueError, KeyError) as exc:
+            raise ProtocolError(f"field {section!r}: {' '.join(str(exc).split())}") from exc
 
 
 @dataclass(frozen=True)

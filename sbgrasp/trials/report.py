@@ -24,7 +24,7 @@ VIDEOS_DIR = "videos"
 REPORT_MD = "report.md"
 REPORT_HTML = "report.html"
 
-# the paper's real-robot clutter figures (CoRL 2022, spec/protocols.md), shown for reference only
+# the paper's real-robot clutter figures (Ma and Huang, CoRL 2022, Table 3), shown for reference only
 PAPER_CLUTTER = {"baseline": {"sr": 0.6842, "scr": 0.8710}, "full": {"sr": 0.8824, "scr": 0.9677}}
 
 _OUTCOME_COLOURS = {

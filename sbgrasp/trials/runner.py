@@ -57,6 +57,8 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     from sbgrasp.trials.summary import write_summary
 
     out = Path(options.out_dir)
+    _check_options(options)
+    _check_out_dir(out, options.resume)  # before anything slow: a re-run into a used --out fails at once
     catalogue = load_catalogue()
     specs = trial_list(protocol, catalogue, options.limit)
     if not specs:
@@ -93,15 +95,22 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
             raise ValueError(f"cannot resume {out}: it was run {'with' if old.get('attribute_failures') else 'without'} "
                              "--attribute-failures; resume it the same way")
         done = prepare_resume(out)
-    elif (out / "attempts.jsonl").exists() and not options.resume:
-        raise FileExistsError(f"{out} already holds results; pass --resume to continue it or choose another --out")
+        if done:
+            # the resumed run keeps its config; it records the trial count asked for now (a resume
+            # with a larger --trials extends the run) and when it was resumed
+            old["trials_requested"] = len(specs)
+            old.setdefault("resumes", []).append({
+                "at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                "trials_requested": len(specs), "trials_finished_before": len(done),
+                "backend": options.backend, "workers": options.workers})
+            config = old
     writer = ResultsWriter(out)
-    if not done:
-        writer.write_config(config)
+    writer.write_config(config)
     todo = [s for s in specs if s.index not in done]
     job = Job(protocol=protocol.to_dict(), detector=detector, detector_kwargs=options.detector_kwargs,
               video=options.video, video_dir=str(out / "videos"), attribute_failures=options.attribute_failures)
-    progress = _Progress(len(specs), len(done), protocol.kind, enabled=options.progress)
+    progress = _Progress(len(specs), len(specs) - len(todo), protocol.kind, enabled=options.progress,
+                         finished=finished_counts(out) if done else None)
 
     def on_attempt(row: dict) -> None:
         writer.append_attempt(row)
@@ -135,18 +144,73 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     return summary
 
 
-class _Progress:
-    """A tqdm bar over trials with the running SR (and SCR for clutter)."""
+def _check_options(options: RunOptions) -> None:
+    """Counts that must be positive: a non-positive limit or worker count is a mistake, not a default."""
+    if options.limit is not None and (isinstance(options.limit, bool) or int(options.limit) != options.limit
+                                      or options.limit < 1):
+        raise ValueError(f"the trial limit must be a positive integer, got {options.limit!r}")
+    if isinstance(options.workers, bool) or int(options.workers) != options.workers or options.workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {options.workers!r}")
+    if options.backend not in ("local", "ray"):
+        raise ValueError(f"backend must be 'local' or 'ray', got {options.backend!r}")
+    if options.video not in ("none", "failures", "all"):
+        raise ValueError(f"video must be 'none', 'failures' or 'all', got {options.video!r}")
 
-    def __init__(self, total: int, done: int, kind: str, enabled: bool = True):
+
+def _check_out_dir(out: Path, resume: bool) -> None:
+    """The results directory can be written: not a file, not under a file, not a finished or
+    started run unless resuming. Creates nothing."""
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"results directory {out} is a file; choose another --out")
+    if out.is_dir():
+        # config.json alone: a run that never finished an attempt; starting it again loses nothing
+        used = [f for f in ("attempts.jsonl", "trials.jsonl") if (out / f).exists()]
+        if used and not resume:
+            raise FileExistsError(f"{out} already holds results ({', '.join(used)}); pass --resume to continue "
+                                  "that run or choose another --out")
+        if not os.access(out, os.W_OK | os.X_OK):
+            raise PermissionError(f"results directory {out} is not writable")
+        return
+    parent = out.parent
+    while not parent.exists() and parent != parent.parent:
+        parent = parent.parent
+    if parent.exists() and not parent.is_dir():
+        raise NotADirectoryError(f"cannot create results directory {out}: {parent} is a file")
+    if parent.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise PermissionError(f"cannot create results directory {out}: {parent} is not writable")
+
+
+def finished_counts(out: str | os.PathLike) -> dict:
+    """Attempts, successes, objects placed and removed of the finished ("done") trials of a run
+    directory: where a resumed run's progress bar starts."""
+    from sbgrasp.trials.results import load_run
+    from sbgrasp.trials.summary import trial_units
+
+    units = trial_units(load_run(out, warn=False))
+    return {"attempts": sum(u["attempts"] for u in units), "successes": sum(u["successes"] for u in units),
+            "placed": sum(u["objects_placed"] for u in units), "removed": sum(u["objects_removed"] for u in units)}
+
+
+class _Progress:
+    """A tqdm bar over trials with the running SR (and SCR for clutter); a resumed run's bar
+    counts the trials finished before (``finished``: :func:`finished_counts`)."""
+
+    def __init__(self, total: int, done: int, kind: str, enabled: bool = True, finished: dict | None = None):
         self.kind = kind
         self.attempts = self.successes = self.placed = self.removed = 0
+        if finished:
+            self.attempts = int(finished.get("attempts", 0))
+            self.successes = int(finished.get("successes", 0))
+            self.placed = int(finished.get("placed", 0))
+            self.removed = int(finished.get("removed", 0))
         self.bar = None
         if enabled:
             from tqdm import tqdm
 
             self.bar = tqdm(total=total, initial=done, unit="trial", dynamic_ncols=True,
                             disable=not sys.stderr.isatty() and os.environ.get("SBGRASP_PROGRESS") != "1")
+            if done and self.attempts:
+                self._post()
 
     def attempt(self, row: dict) -> None:
         self.attempts += 1
