@@ -22,12 +22,15 @@ to exactly it.
 
 from __future__ import annotations
 
+import numbers
+from collections.abc import Iterator, Mapping, Set
 from dataclasses import dataclass
 
 import numpy as np
 
 GRASP_ARRAY_LEN = 17
 MAX_WIDTH_M = 0.10
+MAX_DEPTH_M = 0.04  # the deepest fingertip offset GraspNet labels use (its last depth bin)
 GRASP_HEIGHT_M = 0.02
 DEPTH_BINS_M = (0.01, 0.02, 0.03, 0.04)
 NUM_VIEWS = 300
@@ -50,7 +53,95 @@ def jaw_opening(contact_width_m, clearance_m: float = JAW_CLEARANCE_M, max_width
 
 
 class GraspFormatError(ValueError):
-    """A grasp (or grasp array) is malformed: wrong shape, non-finite, bad rotation or width."""
+    """A grasp (or grasp array) is malformed: wrong type, shape, non-finite, bad rotation or width."""
+
+
+_MAX_NESTING = 4  # a grasp array is at most 2-D; deeper (or self-referencing) lists are refused
+
+
+def _type_name(value) -> str:
+    return type(value).__name__
+
+
+def _short_repr(value, limit: int = 40) -> str:
+    try:
+        text = repr(value)
+    except Exception:  # a broken __repr__ must not replace the real error
+        text = f"<{_type_name(value)}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _check_elements(value, what: str, depth: int = 0) -> None:
+    """Refuse anything but real numbers (and arrays of them) inside nested lists / tuples."""
+    if isinstance(value, (list, tuple)):
+        if depth >= _MAX_NESTING:
+            raise GraspFormatError(f"{what}: sequences nested more than {_MAX_NESTING} deep")
+        for v in value:
+            _check_elements(v, what, depth + 1)
+    elif isinstance(value, np.ndarray):
+        _check_array(value, what)
+    elif isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise GraspFormatError(f"{what}: holds a {_type_name(value)} ({_short_repr(value)}), not a real number")
+
+
+def _check_array(arr: np.ndarray, what: str) -> None:
+    if isinstance(arr, np.ma.MaskedArray):
+        raise GraspFormatError(f"{what}: masked arrays are refused (fill or compress the mask first)")
+    kind = arr.dtype.kind
+    if kind == "O":
+        for v in arr.flat:
+            _check_elements(v, what, _MAX_NESTING)
+    elif kind not in "iuf":
+        raise GraspFormatError(f"{what}: dtype {arr.dtype} is not a real number type "
+                               "(complex, boolean, string and structured arrays are refused)")
+
+
+def as_real_array(value, what: str = "grasp array") -> np.ndarray:
+    """``value`` (a numpy array, a nested list / tuple of real numbers or a real scalar) as float64.
+
+    Raises :class:`GraspFormatError` instead of letting numpy coerce or choke: strings, bytes,
+    mappings, sets, iterators / generators, arbitrary objects, booleans, complex, masked and
+    structured arrays, ragged or too deeply nested sequences, ints too large for a float.
+    Values are not checked for finiteness here.
+    """
+    try:
+        return _as_real_array(value, what)
+    except GraspFormatError:
+        raise
+    except Exception as exc:  # ragged lists, ints beyond float range, a broken __array__ or __getattr__
+        raise GraspFormatError(f"{what} cannot be read as an array of real numbers: {exc}") from exc
+
+
+def _as_real_array(value, what: str) -> np.ndarray:
+    if isinstance(value, (str, bytes, bytearray, memoryview, Mapping, Set, Iterator)):
+        raise GraspFormatError(f"{what} must be a numpy array or a list / tuple of real numbers, "
+                               f"got a value of type {_type_name(value)}")
+    if isinstance(value, np.ndarray):
+        _check_array(value, what)
+    elif isinstance(value, (list, tuple)) or isinstance(value, numbers.Real):
+        _check_elements(value, what)
+    elif hasattr(value, "__array__"):  # torch tensors and other array-likes
+        value = np.asarray(value)
+        _check_array(value, what)
+    else:
+        raise GraspFormatError(f"{what} must be a numpy array or a list / tuple of real numbers, "
+                               f"got a value of type {_type_name(value)}")
+    with np.errstate(over="ignore", invalid="ignore"):
+        return np.asarray(value, dtype=np.float64)
+
+
+def _real_scalar(value, what: str) -> float:
+    try:  # numbers, numpy scalars and 0-d arrays (or tensors)
+        numeric = isinstance(value, (numbers.Real, np.ndarray)) or hasattr(value, "__array__")
+    except Exception:  # a __getattr__ that raises
+        numeric = False
+    if not numeric or isinstance(value, (bool, np.bool_, str, bytes)):
+        raise GraspFormatError(f"{what} must be a real number, got {_short_repr(value)} "
+                               f"(type {_type_name(value)})")
+    arr = as_real_array(value, what)
+    if arr.shape != ():
+        raise GraspFormatError(f"{what} must be one real number, got shape {arr.shape}")
+    return float(arr)
 
 
 @dataclass(frozen=True)
@@ -81,21 +172,30 @@ class Grasp:
         return np.asarray(self.rotation)[:, 1]
 
     def to_array(self) -> np.ndarray:
-        """The 17-float GraspNet row."""
+        """The 17-float GraspNet row; :class:`GraspFormatError` names a field that is not numeric
+        or has the wrong shape (values are checked by :func:`validate_grasp_array`)."""
         row = np.zeros(GRASP_ARRAY_LEN, dtype=np.float64)
-        row[SCORE] = self.score
-        row[WIDTH] = self.width
-        row[HEIGHT] = self.height
-        row[DEPTH] = self.depth
-        row[ROT] = np.asarray(self.rotation, dtype=np.float64).reshape(9)
-        row[TRANS] = np.asarray(self.translation, dtype=np.float64).reshape(3)
-        row[OBJECT_ID] = self.object_id
+        for name, col in (("score", SCORE), ("width", WIDTH), ("height", HEIGHT), ("depth", DEPTH),
+                          ("object_id", OBJECT_ID)):
+            row[col] = _real_scalar(getattr(self, name), f"grasp {name}")
+        R = as_real_array(self.rotation, "grasp rotation")
+        if R.shape not in ((3, 3), (9,)):
+            raise GraspFormatError(f"grasp rotation must be 3x3, got shape {R.shape}")
+        t = as_real_array(self.translation, "grasp translation")
+        if t.size != 3 or t.ndim > 2:
+            raise GraspFormatError(f"grasp translation must have 3 values, got shape {t.shape}")
+        row[ROT] = R.reshape(9)
+        row[TRANS] = t.reshape(3)
         return row
 
     @classmethod
     def from_array(cls, row: np.ndarray) -> "Grasp":
         """Build a grasp from one 17-float row (validated)."""
-        row = validate_grasp_array(np.asarray(row, dtype=np.float64).reshape(1, -1))[0]
+        arr = as_real_array(row, "grasp row")
+        if arr.size != GRASP_ARRAY_LEN or arr.ndim > 2:
+            raise GraspFormatError(f"a grasp row has {GRASP_ARRAY_LEN} values in the GraspNet format, "
+                                   f"got shape {arr.shape}")
+        row = validate_grasp_array(arr.reshape(1, -1))[0]
         return cls(
             rotation=row[ROT].reshape(3, 3).copy(),
             translation=row[TRANS].copy(),
@@ -128,15 +228,17 @@ class Grasp:
 
 
 def validate_grasp_array(
-    grasps: np.ndarray, *, rotation_tol: float = 1e-3, max_width_m: float = MAX_WIDTH_M
+    grasps: np.ndarray, *, rotation_tol: float = 1e-3, max_width_m: float = MAX_WIDTH_M,
+    max_depth_m: float | None = None,
 ) -> np.ndarray:
     """Check an N x 17 GraspNet array and return it as float64.
 
-    Raises :class:`GraspFormatError` naming the first problem: wrong shape,
-    non-finite values, a rotation that is not orthonormal with det +1, a width
-    outside [0, max_width_m] or a negative depth.
+    Raises :class:`GraspFormatError` naming the first problem: not an array of real
+    numbers (see :func:`as_real_array`), wrong shape, non-finite values, a rotation
+    that is not orthonormal with det +1, a width outside [0, max_width_m] or a depth
+    outside [0, max_depth_m] (no upper limit when None).
     """
-    arr = np.asarray(grasps, dtype=np.float64)
+    arr = as_real_array(grasps, "grasp array")
     if arr.ndim == 1 and arr.shape[0] == GRASP_ARRAY_LEN:
         arr = arr[None]
     if arr.ndim != 2 or arr.shape[1] != GRASP_ARRAY_LEN:
@@ -149,9 +251,10 @@ def validate_grasp_array(
     if bad.any():
         raise GraspFormatError(f"grasp {int(np.argmax(bad))} has non-finite values")
     R = arr[:, ROT].reshape(-1, 3, 3)
-    ortho_err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
-    det = np.linalg.det(R)
-    bad = (ortho_err > rotation_tol) | (det < 0)
+    with np.errstate(all="ignore"):  # huge entries overflow: refused by the comparison all the same
+        ortho_err = np.abs(np.einsum("nji,njk->nik", R, R) - np.eye(3)).max(axis=(1, 2))
+        det = np.linalg.det(R)
+    bad = ~(ortho_err <= rotation_tol) | ~(det > 0)
     if bad.any():
         i = int(np.argmax(bad))
         raise GraspFormatError(
@@ -166,6 +269,12 @@ def validate_grasp_array(
     bad = arr[:, DEPTH] < 0
     if bad.any():
         raise GraspFormatError(f"grasp {int(np.argmax(bad))}: negative depth {arr[int(np.argmax(bad)), DEPTH]}")
+    if max_depth_m is not None:
+        d = arr[:, DEPTH]
+        bad = d > max_depth_m + 1e-6
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise GraspFormatError(f"grasp {i}: depth {d[i]:.4g} m is outside [0, {max_depth_m}] m")
     return arr
 
 

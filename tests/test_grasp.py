@@ -94,3 +94,69 @@ def test_transform_and_sort(tmp_path):
 
 def test_width_class():
     np.testing.assert_array_equal(width_class(np.array([0.01, 0.039, 0.04, 0.069, 0.07, 0.1])), [0, 0, 1, 1, 2, 2])
+
+
+@pytest.mark.parametrize("bad, msg", [
+    ("0.1 0.2", "type str"),
+    (b"\x00" * 8, "type bytes"),
+    ({"a": 1.0}, "type dict"),
+    ({1.0, 2.0}, "type set"),
+    ((x for x in range(3)), "type generator"),
+    (object(), "type object"),
+    ([1.0, "2"], "holds a str"),
+    ([1.0, None], "holds a NoneType"),
+    ([1.0, True], "holds a bool"),
+    ([1.0, 2j], "holds a complex"),
+    ([[1.0, 2.0], [3.0]], "cannot be read"),
+    ([10**400], "cannot be read"),
+    (np.array([1 + 2j]), "complex"),
+    (np.array([True]), "bool"),
+    (np.array(["1.0"]), "dtype"),
+    (np.array([1.0, None]), "NoneType"),
+    (np.ma.masked_array([1.0, 2.0], mask=[False, True]), "masked"),
+])
+def test_as_real_array_refuses_what_numpy_would_coerce_or_choke_on(bad, msg):
+    from sbgrasp.grasp import as_real_array
+
+    with pytest.raises(GraspFormatError, match=msg):
+        as_real_array(bad, "thing")
+
+
+def test_as_real_array_accepts_numbers():
+    from sbgrasp.grasp import as_real_array
+
+    for ok in ([1, 2.5, np.float32(3)], (1.0,), np.arange(3), np.array([1.0, 2], dtype=object), 4.0,
+               np.zeros((0, 17), np.float32)):
+        arr = as_real_array(ok)
+        assert arr.dtype == np.float64
+
+
+def test_grasp_fields_are_checked():
+    R, t = np.eye(3), np.zeros(3)
+    with pytest.raises(GraspFormatError, match="width must be a real number"):
+        Grasp(rotation=R, translation=t, width="wide").to_array()
+    with pytest.raises(GraspFormatError, match="rotation must be 3x3"):
+        Grasp(rotation=np.eye(2), translation=t, width=0.05).to_array()
+    with pytest.raises(GraspFormatError, match="translation must have 3 values"):
+        Grasp(rotation=R, translation=np.zeros(2), width=0.05).to_array()
+    with pytest.raises(GraspFormatError, match="object_id"):
+        Grasp(rotation=R, translation=t, width=0.05, object_id=None).to_array()
+    with pytest.raises(GraspFormatError, match="grasp row"):
+        Grasp.from_array(np.zeros(16))
+    with pytest.raises(GraspFormatError, match="complex"):
+        Grasp.from_array(_grasp().to_array().astype(complex))
+
+
+def test_validate_grasp_array_depth_limit_and_bad_types():
+    arr = np.stack([_grasp(depth=0.05).to_array()])
+    validate_grasp_array(arr)  # no upper depth limit unless asked
+    with pytest.raises(GraspFormatError, match="depth 0.05 m is outside"):
+        validate_grasp_array(arr, max_depth_m=0.04)
+    with pytest.raises(GraspFormatError, match="masked"):
+        validate_grasp_array(np.ma.masked_array(arr))
+    with pytest.raises(GraspFormatError, match="complex"):
+        validate_grasp_array(arr.astype(complex))
+    huge = arr.copy()
+    huge[0, 4:13] = 1e200  # overflows R^T R: refused, not accepted through a NaN comparison
+    with pytest.raises(GraspFormatError, match="rotation"):
+        validate_grasp_array(huge)

@@ -184,10 +184,9 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         else:
             failed_here.append(g_world_grasp)
         consecutive_failures = 0 if success else consecutive_failures + 1
-        if terminated:
-            end_reason = "cleared"
-            break
-        if truncated:
+        if terminated or truncated:  # an isolated trial also terminates when its attempts are used
+            if not info["objects_remaining"]:
+                end_reason = "cleared"
             break
         if (protocol.max_consecutive_failures is not None and spec.kind == "clutter"
                 and consecutive_failures >= protocol.max_consecutive_failures):
