@@ -25,15 +25,16 @@ BUDGET_S = 30 * 60
 
 def library_meshes(n: int):
     """[(name, scale_class, mesh)] of a stratified sample and the library size; stand-ins if not built."""
-    from sbgrasp.assets.catalogue import load_catalogue
-    from sbgrasp.data.annotate import load_mesh
+    from sbgrasp.catalogue import load_catalogue
+    from sbgrasp.assets.meshes import load_mesh
 
     cat = load_catalogue(include_user=False)
     if len(cat):
         by_class = {c: cat.select(scale_classes=c) for c in ("GSS", "GDS", "large")}
         picked = _stratified(by_class, n)
         return [(o.name, o.scale_class, load_mesh(o.visual_mesh_path)) for o in picked], len(cat), "library"
-    from sbgrasp.assets.build import N_VARIANTS, centre_on_bbox, family_mesh, limit_faces
+    from sbgrasp.assets.build import N_VARIANTS, family_mesh
+    from sbgrasp.assets.meshes import centre_on_bbox, limit_faces
     from sbgrasp.assets.families import FAMILIES
 
     by_class = {c: [f for f in FAMILIES if f.scale_class == c] for c in ("GSS", "GDS", "large")}

@@ -19,7 +19,8 @@ import time
 
 import numpy as np
 
-from sbgrasp.sim.camera import Camera, CameraConfig, d435_640x360, d435_1280x720, prepare_renderer
+from sbgrasp.sim.camera import Camera, CameraConfig, d435_640x360, d435_1280x720
+from sbgrasp.sim.renderer import prepare_renderer
 from sbgrasp.sim.noise import NOISE_MODELS, apply_noise
 from sbgrasp.sim.world import World, matrix_to_pos_quat
 

@@ -5,7 +5,7 @@ Importing the package registers the gymnasium environments
 (pybullet, torch, open3d) is imported here.
 """
 
-__version__ = "0.1.0"
+from sbgrasp._version import __version__  # noqa: F401
 
 from sbgrasp.envs.registration import register_envs as _register_envs
 

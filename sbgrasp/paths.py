@@ -1,9 +1,11 @@
-"""Where sbgrasp finds its files: the shipped ``sim_assets`` tree and the user library.
+"""Where sbgrasp finds its files: the shipped assets and protocols, and the user library.
 
-``SBGRASP_ASSETS`` overrides the shipped asset root (default: ``sim_assets/`` beside
-the package, as laid out in the repository and kept by an editable install);
-``SBGRASP_USER_LIBRARY`` overrides the user object library (default:
-``~/.local/share/sbgrasp/objects``), where ``sbgrasp assets import`` writes.
+The shipped data is found in both layouts: in an installed wheel under ``sbgrasp/_data/``
+(``setup.py`` copies it there at build time), in a clone of the repository (an editable
+install) in ``sim_assets/`` and ``benchmarks/protocols/`` beside the package.
+``SBGRASP_ASSETS`` overrides the shipped asset root; ``SBGRASP_USER_LIBRARY`` overrides the
+user object library (default: ``~/.local/share/sbgrasp/objects``), where
+``sbgrasp assets import`` writes.
 """
 
 from __future__ import annotations
@@ -12,20 +14,38 @@ import os
 from pathlib import Path
 
 
+_PACKAGE = Path(__file__).resolve().parent
+#: the shipped data inside an installed wheel (absent in a clone of the repository)
+PACKAGED_DATA = _PACKAGE / "_data"
+
+
 class AssetNotFoundError(FileNotFoundError):
     """A robot, object or other asset file is missing."""
+
+
+def _shipped(in_repository: str, in_package: str) -> Path:
+    """``sbgrasp/_data/<in_package>`` when the package carries it (a wheel), else the
+    repository's ``<in_repository>`` beside the package (a clone, an editable install)."""
+    packaged = PACKAGED_DATA / in_package
+    return packaged if packaged.is_dir() else _PACKAGE.parent / in_repository
 
 
 def assets_root() -> Path:
     """Root of the shipped asset tree (robots/, objects/)."""
     env = os.environ.get("SBGRASP_ASSETS")
-    root = Path(env) if env else Path(__file__).resolve().parent.parent / "sim_assets"
+    root = Path(env) if env else _shipped("sim_assets", "sim_assets")
     if not root.is_dir():
         raise AssetNotFoundError(
-            f"sbgrasp asset folder not found at {root}. Install sbgrasp from a clone of the "
-            "repository with `pip install -e .` or set SBGRASP_ASSETS to the sim_assets folder."
+            f"sbgrasp asset folder not found at {root}: an installed wheel carries it in "
+            f"{PACKAGED_DATA / 'sim_assets'}, a clone of the repository in sim_assets/; reinstall "
+            "sbgrasp or set SBGRASP_ASSETS to a sim_assets folder."
         )
     return root
+
+
+def protocols_dir() -> Path:
+    """Folder of the shipped trial protocols (``<name>.json``: isolated, clutter, ...)."""
+    return _shipped("benchmarks/protocols", "protocols")
 
 
 def robots_dir() -> Path:

@@ -20,7 +20,7 @@ def world():
 @pytest.fixture(scope="session")
 def shipped_catalogue():
     """The shipped object library only (no user imports); it is committed, so an empty one fails."""
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
 
     cat = load_catalogue(include_user=False)
     if len(cat) == 0:
@@ -31,7 +31,7 @@ def shipped_catalogue():
 @pytest.fixture
 def user_library(tmp_path, monkeypatch):
     """A private, empty user object library (``SBGRASP_USER_LIBRARY`` points at it)."""
-    from sbgrasp.assets.catalogue import clear_cache
+    from sbgrasp.catalogue import clear_cache
 
     lib = tmp_path / "user_library"
     monkeypatch.setenv("SBGRASP_USER_LIBRARY", str(lib))

@@ -12,8 +12,8 @@ from sbgrasp.data.annotate import (
     grasp_rotations, label_grasps, label_points, tolerance_labels,
 )
 from sbgrasp.data.generate import scene_collision_labels
-from sbgrasp.evaluation.collision import mesh_collisions, plane_collisions, point_collisions
-from sbgrasp.evaluation.force_closure import MeshRaycaster
+from sbgrasp.geometry.collision import mesh_collisions, plane_collisions, point_collisions
+from sbgrasp.geometry.force_closure import MeshRaycaster
 
 SMALL = AnnotationConfig(num_points=8, candidate_points=1000)
 

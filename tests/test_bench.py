@@ -26,7 +26,7 @@ def test_mcnemar_one_sided():
 
 @pytest.fixture(scope="module")
 def objects():
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
 
     cat = load_catalogue()
     return ["dice", "large_marker", "knife", "spoon", "phillips_screwdriver", "plastic_bolt",

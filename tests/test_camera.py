@@ -13,8 +13,6 @@ from sbgrasp.sim.camera import (
     d435_1280x720,
     d435_640x360,
     depth_to_points_cam,
-    prepare_renderer,
-    renderer_state,
     linearize_depth,
     look_at,
     points_cam_to_world,
@@ -23,6 +21,7 @@ from sbgrasp.sim.camera import (
     workspace_camera_pose,
 )
 from sbgrasp.sim.noise import d435_axial_sigma_m
+from sbgrasp.sim.renderer import prepare_renderer, renderer_state
 from sbgrasp.sim.world import World, matrix_to_pos_quat
 
 SMALL = d435_1280x720().scaled(0.25)  # 320x180, fx 231.8

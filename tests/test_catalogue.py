@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sbgrasp.assets.catalogue import (
+from sbgrasp.catalogue import (
     Catalogue, ObjectInfo, StablePose, UnknownObjectError, load_catalogue, read_manifest,
 )
 
@@ -19,7 +19,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _read_obj(path):
-    from sbgrasp.assets.urdf import read_obj_parts
+    from sbgrasp.assets.meshes import read_obj_parts
 
     return read_obj_parts(path)
 
@@ -35,7 +35,7 @@ def _visual_mesh(info):
 
 
 def test_catalogue_import_is_cheap():
-    code = ("import sys, sbgrasp.assets.catalogue, sbgrasp.assets, sbgrasp.assets.commands; "
+    code = ("import sys, sbgrasp.catalogue, sbgrasp.assets, sbgrasp.assets.commands; "
             "print([m for m in ('trimesh', 'open3d', 'coacd', 'pybullet', 'manifold3d', 'torch', 'scipy') if m in sys.modules])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
     assert out.stdout.strip().splitlines()[-1] == "[]"
@@ -189,7 +189,7 @@ def test_stable_poses_touch_the_plane(shipped_catalogue):
 
 
 def test_manifest_checksums(shipped_catalogue):
-    from sbgrasp.assets.build import verify_manifest
+    from sbgrasp.assets.manifest import verify_manifest
 
     manifest = read_manifest()
     assert manifest, "manifest.json missing"
@@ -315,7 +315,8 @@ def test_thin_collision_keeps_thickness(shipped_catalogue):
 
 
 def _rebuild_matches_manifest(tmp_path, names):
-    from sbgrasp.assets.build import build_library, file_checksums
+    from sbgrasp.assets.build import build_library
+    from sbgrasp.assets.manifest import file_checksums
 
     build_library(only=names, out_root=tmp_path, log=lambda s: None)
     shipped = {o["name"]: o["files"] for o in read_manifest()["objects"]}

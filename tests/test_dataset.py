@@ -139,7 +139,7 @@ def test_sample_contents_and_augmentation_consistency(tiny):
 
 
 def test_scene_collisions_are_applied(tiny):
-    from sbgrasp.data.dataset import FrameLabelSource
+    from sbgrasp.data.frame_labels import FrameLabelSource
 
     ds = DatasetDir(tiny["data"])
     src = FrameLabelSource(ds)
@@ -215,7 +215,7 @@ def test_sbl_histogram(tiny, tmp_path):
 @pytest.mark.slow
 def test_cli_tiny_on_the_shipped_library(tmp_path, monkeypatch):
     """`sbgrasp data generate --config tiny` on the real (committed) object library."""
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
     from sbgrasp.cli import main
 
     cat = load_catalogue()

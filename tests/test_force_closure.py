@@ -4,7 +4,7 @@ import numpy as np
 import trimesh
 import pytest
 
-from sbgrasp.evaluation.force_closure import (
+from sbgrasp.geometry.force_closure import (
     EVAL_MU_GRID, LABEL_MU_GRID, MeshRaycaster, antipodal_min_mu, find_contacts, force_closure, mu_code,
     smallest_passing_mu,
 )

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from sbgrasp.assets import diana7
+from sbgrasp.robot import diana7
 from sbgrasp.sim.ik import solve_ik
 
 

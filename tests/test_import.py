@@ -33,7 +33,7 @@ def _load_in_pybullet(urdf):
 
 
 def test_box_in_millimetres_as_stl(user_library, tmp_path):
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
 
     path = tmp_path / "box_mm.stl"
     _box([100.0, 60.0, 50.0]).export(path)
@@ -195,7 +195,7 @@ def test_voxel_remesh_fallback():
 
 
 def test_broken_user_entry_is_skipped(user_library, tmp_path):
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
 
     bad = user_library / "broken"
     bad.mkdir(parents=True)
@@ -319,7 +319,7 @@ def test_collision_ratio_warning(ratio, expect):
 
 
 def test_coacd_settings_presets_and_validation():
-    from sbgrasp.assets.build import COACD_SETTINGS
+    from sbgrasp.assets.hulls import COACD_SETTINGS
     from sbgrasp.assets.importer import FINE_COACD_SETTINGS, coacd_settings_for
 
     assert coacd_settings_for() == COACD_SETTINGS

@@ -261,7 +261,7 @@ def test_fit_above_table_shortens_the_depth_of_grasps_on_thin_parts(observation)
     assert out[2, 3] == 0.02 and out[1, 3] >= MIN_DEPTH_M
     assert not table_collisions(out[ok], inp).any()
     # shortened by exactly the clearance margin: the lowest point sits TABLE_CLEARANCE_M above the table
-    from sbgrasp.evaluation.collision import plane_clearance
+    from sbgrasp.geometry.collision import plane_clearance
 
     R = T[:3, :3][None] @ out[1:2, 4:13].reshape(-1, 3, 3)
     t = out[1:2, 13:16] @ T[:3, :3].T + T[:3, 3]

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from sbgrasp import paths
-from sbgrasp.assets import diana7
+from sbgrasp.robot import diana7
 from sbgrasp.sim.arm import Arm
 from sbgrasp.sim.gripper import Gripper, GripperConfig
 from sbgrasp.sim.world import World, pose_matrix

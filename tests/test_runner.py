@@ -24,14 +24,14 @@ def _isolated(objects, poses=1, **kw):
 
 @pytest.fixture(scope="module")
 def gss():
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
 
     cat = load_catalogue()
     return [i.name for i in cat.select(scale_classes=("GSS",), canonical_only=True)]
 
 
 def test_trial_seeds_depend_on_protocol_seed_and_index_only(gss):
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
 
     p = _isolated(gss[:3], poses=2)
     a = trial_list(p, load_catalogue())

@@ -96,7 +96,7 @@ def test_objects_leaving_the_workspace_are_removed_and_recorded(builder):
 
 
 def test_unknown_object_is_a_clear_error(builder):
-    from sbgrasp.assets.catalogue import UnknownObjectError
+    from sbgrasp.catalogue import UnknownObjectError
 
     with pytest.raises(UnknownObjectError, match="nosuchthing"):
         builder.build_clutter(0, SceneConfig(object_pool=("nosuchthing", "cube17"), num_objects=(1, 1)))

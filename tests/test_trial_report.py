@@ -15,7 +15,8 @@ from scipy import stats as st
 
 from sbgrasp.trials.compare import compare_runs, dict_differences, format_comparison, run_compare
 from sbgrasp.trials.report import config_highlights, write_comparison_report, write_report
-from sbgrasp.trials.results import ResultsWriter, write_synthetic_run
+from sbgrasp.trials.results import ResultsWriter
+from synthetic_runs import write_synthetic_run
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -19,9 +19,9 @@ from sbgrasp.trials.results import (
     finished_trials,
     load_run,
     prepare_resume,
-    write_synthetic_run,
 )
 from sbgrasp.trials.summary import summarize, write_summary
+from synthetic_runs import write_synthetic_run
 
 TIMINGS = {"detect": 0.1, "render": 0.05, "ik": 0.01, "motion": 0.5, "grip": 0.2, "lift": 0.3, "physics": 0.2}
 

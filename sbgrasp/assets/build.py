@@ -11,16 +11,19 @@ from :data:`SEED`; only the timings in the manifest change between builds.
 The same per-mesh pipeline (:func:`write_object`) serves user imports
 (:mod:`sbgrasp.assets.importer`).
 
-Heavy libraries (trimesh, open3d, coacd, manifold3d) are imported inside the
-functions; ``open3d`` is always imported before ``coacd`` (the other order
-crashes with ``std::bad_cast``).
+The steps live in their own modules: :mod:`~sbgrasp.assets.meshes` (mesh I/O and the
+per-mesh checks), :mod:`~sbgrasp.assets.hulls` (convex decomposition, with CoACD run by
+:mod:`~sbgrasp.assets.coacd_server`), :mod:`~sbgrasp.assets.stable_poses` and
+:mod:`~sbgrasp.assets.pose_check` (resting poses, checked in PyBullet),
+:mod:`~sbgrasp.assets.urdf` and :mod:`~sbgrasp.assets.manifest`; this module holds the
+object list, the per-object pipeline and the library build. Heavy libraries (trimesh,
+open3d, coacd, manifold3d) are imported inside the functions.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import os
 import shutil
 import sys
 import time
@@ -30,56 +33,38 @@ from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
-from sbgrasp.assets.catalogue import MANIFEST_FILE, META_FILE
-from sbgrasp.assets.urdf import compound_obj_text, obj_text, urdf_text
+from sbgrasp.assets.hulls import (
+    COACD_SETTINGS,
+    PIECE_BISECT_RATIO,
+    PIECE_DIRECT_RATIO,
+    SINGLE_HULL_MAX_VERTICES,
+    SINGLE_HULL_RATIO,
+    convex_decomposition,
+    convex_hull,
+    decimate_hull,
+    hulls_union_volume,
+    precut_pieces,
+)
+from sbgrasp.assets.manifest import write_manifest
+from sbgrasp.assets.meshes import (
+    VISUAL_MAX_FACES,
+    centre_on_bbox,
+    check_solid,
+    compound_obj_text,
+    limit_faces,
+    manifold_to_trimesh,
+    mass_properties,
+    obj_text,
+)
+from sbgrasp.assets.pose_check import check_poses_in_sim
+from sbgrasp.assets.stable_poses import STABLE_POSE_SETTINGS, finalize_poses, pose_candidates
+from sbgrasp.assets.urdf import urdf_text
+from sbgrasp.catalogue import MANIFEST_FILE, META_FILE
 
 SEED = 2022
 N_VARIANTS = 2
 NOVEL_FRACTION = 0.22
 OBJ_DIGITS = 5  # 10 micrometre resolution in the OBJ files
-VISUAL_MAX_FACES = 5000
-
-#: CoACD settings chosen for speed (a whole-library build must fit ~15 min on one core).
-COACD_SETTINGS: dict = {
-    "threshold": 0.05,
-    "max_convex_hull": 24,
-    "preprocess_mode": "auto",  # procedural meshes are manifold: no remeshing, thin parts stay thin
-    "preprocess_resolution": 40,
-    "resolution": 1000,
-    "mcts_nodes": 15,
-    "mcts_iterations": 60,
-    "mcts_max_depth": 2,
-    "pca": False,
-    "merge": True,
-    "decimate": True,
-    "max_ch_vertex": 96,
-    "seed": 0,
-}
-
-STABLE_POSE_SETTINGS: dict = {
-    "max_poses": 5,
-    "min_distinct": 3,
-    "min_probability": 0.01,
-    "merge_angle_deg": 15.0,
-    "support": "convex hull of the collision hulls",
-    "sim_check": "each pose held 0.5 s in PyBullet (default PhysicsConfig), kept if it tilts < 5 deg",
-}
-POSE_CHECK_S = 0.5
-POSE_CHECK_TILT_DEG = 5.0
-
-#: a mesh whose convex hull is this close to its volume gets its hull as the single collision part
-SINGLE_HULL_RATIO = 1.025
-SINGLE_HULL_MAX_VERTICES = 160
-#: a pre-cut piece whose hull is within this ratio of its volume is taken as one hull ...
-PIECE_DIRECT_RATIO = 1.3
-#: ... otherwise it is bisected until every part's hull is within this ratio
-PIECE_BISECT_RATIO = 1.2
-
-FILES = ("visual.obj", "collision.obj", "model.urdf", META_FILE)
-
-
-class MeshError(ValueError):
-    """A mesh that the pipeline cannot turn into a simulation object."""
 
 
 # --------------------------------------------------------------------------- object list
@@ -124,562 +109,7 @@ def object_specs(seed: int = SEED, n_variants: int = N_VARIANTS) -> list[ObjectS
     return sorted(specs, key=lambda s: s.name)
 
 
-# --------------------------------------------------------------------------- mesh helpers
-
-
-def manifold_to_trimesh(m, scale: float = 1.0):
-    """manifold3d.Manifold -> trimesh.Trimesh (positions only, ``scale`` applied)."""
-    import trimesh
-
-    mesh = m.to_mesh()
-    v = np.asarray(mesh.vert_properties, dtype=np.float64)[:, :3] * scale
-    f = np.asarray(mesh.tri_verts, dtype=np.int64)
-    return trimesh.Trimesh(v, f, process=False)
-
-
-def trimesh_to_manifold(tm):
-    import manifold3d as mf
-
-    mesh = mf.Mesh(np.ascontiguousarray(tm.vertices, dtype=np.float32), np.ascontiguousarray(tm.faces, dtype=np.uint32))
-    return mf.Manifold(mesh)
-
-
-def check_solid(tm, what: str) -> None:
-    """Raise :class:`MeshError` unless ``tm`` is a watertight, positive-volume mesh."""
-    if len(tm.faces) == 0:
-        raise MeshError(f"{what}: the mesh has no faces")
-    if not tm.is_watertight:
-        raise MeshError(f"{what}: the mesh is not watertight")
-    if not tm.is_winding_consistent:
-        raise MeshError(f"{what}: inconsistent face winding")
-    vol = float(tm.volume)
-    if not np.isfinite(vol) or vol <= 1e-12:
-        raise MeshError(f"{what}: the mesh encloses no volume ({vol:.3g} m^3)")
-
-
-def centre_on_bbox(tm):
-    lo, hi = tm.bounds
-    tm = tm.copy()
-    tm.apply_translation(-(lo + hi) / 2.0)
-    return tm
-
-
-def limit_faces(tm, max_faces: int = VISUAL_MAX_FACES):
-    """Simplify (manifold-preserving) until at most ``max_faces`` faces."""
-    if len(tm.faces) <= max_faces:
-        return tm
-    m = trimesh_to_manifold(tm)
-    if not m.is_empty():
-        ext = float(np.max(tm.extents))
-        tol = ext * 5e-4
-        for _ in range(14):
-            s = m.simplify(tol)
-            if s.num_tri() <= max_faces:
-                break
-            tol *= 1.6
-        out = manifold_to_trimesh(s)
-        if out.is_watertight and out.volume > 0:
-            return out
-    # not a strict 2-manifold for manifold3d (e.g. an imported mesh): quadric decimation with open3d
-    import open3d as o3d
-    import trimesh
-
-    o = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(tm.vertices)), o3d.utility.Vector3iVector(np.asarray(tm.faces)))
-    o = o.simplify_quadric_decimation(int(max_faces))
-    out = trimesh.Trimesh(np.asarray(o.vertices), np.asarray(o.triangles), process=True)
-    if out.is_watertight and out.volume > 0:
-        return out
-    return tm
-
-
-def mass_properties(tm, mass_kg: float) -> dict:
-    """Centre of mass and inertia tensor (about the COM, object axes) for a uniform solid of ``mass_kg``."""
-    vol = float(tm.volume)
-    density = mass_kg / vol
-    mp = tm.mass_properties  # unit density
-    com = np.asarray(mp["center_mass"], dtype=np.float64)
-    inertia = np.asarray(mp["inertia"], dtype=np.float64) * density
-    inertia = 0.5 * (inertia + inertia.T)
-    return {"volume_m3": vol, "density_kg_m3": density, "com_m": com, "inertia_kg_m2": inertia}
-
-
-# --------------------------------------------------------------------------- convex decomposition
-
-
-class CoacdCrash(RuntimeError):
-    """CoACD aborted (it can kill its process on some meshes) or timed out."""
-
-
-def _coacd():
-    import open3d  # noqa: F401  (must precede coacd: the other order crashes with std::bad_cast)
-    import coacd
-
-    try:
-        coacd.set_log_level("error")
-    except Exception:  # pragma: no cover - older coacd
-        pass
-    return coacd
-
-
-def _coacd_stdio_server() -> None:  # runs in a child process: `python -c ...`
-    """Serve CoACD requests (pickled over stdin / a private copy of stdout).
-
-    fd 1 is pointed at stderr so CoACD's C++ logging cannot corrupt the result stream.
-    """
-    import pickle
-
-    out = os.fdopen(os.dup(1), "wb")
-    os.dup2(2, 1)
-    coacd = _coacd()
-    inp = sys.stdin.buffer
-    while True:
-        try:
-            msg = pickle.load(inp)
-        except EOFError:
-            return
-        if msg is None:
-            return
-        v, f, kw = msg
-        try:
-            parts = coacd.run_coacd(coacd.Mesh(v, f), **kw)
-            res = ("ok", [(np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.int64)) for a, b in parts])
-        except Exception as exc:  # a Python-level error (C++ aborts kill the process instead)
-            res = ("error", repr(exc))
-        pickle.dump(res, out, protocol=pickle.HIGHEST_PROTOCOL)
-        out.flush()
-
-
-class _CoacdWorker:
-    """A child process running CoACD, restarted after a crash, so an abort cannot take the caller down."""
-
-    def __init__(self):
-        self.proc = None
-
-    def _start(self):
-        import subprocess
-
-        pkg_parent = str(Path(__file__).resolve().parents[2])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = pkg_parent + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
-        env.setdefault("OMP_NUM_THREADS", "1")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-c", "from sbgrasp.assets.build import _coacd_stdio_server as s; s()"],
-            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env,
-        )
-
-    def stop(self):
-        proc, self.proc = self.proc, None
-        if proc is None:
-            return
-        try:
-            proc.stdin.close()
-        except Exception:
-            pass
-        try:
-            proc.wait(timeout=5)
-        except Exception:
-            proc.kill()
-            proc.wait()
-        for fh in (proc.stdout,):
-            try:
-                fh.close()
-            except Exception:
-                pass
-
-    def run(self, v, f, kw, timeout_s: float = 900.0):
-        import pickle
-        import select
-
-        if self.proc is None or self.proc.poll() is not None:
-            self.stop()
-            self._start()
-        proc = self.proc
-        try:
-            pickle.dump((v, f, kw), proc.stdin, protocol=pickle.HIGHEST_PROTOCOL)
-            proc.stdin.flush()
-            ready, _, _ = select.select([proc.stdout], [], [], timeout_s)
-            if not ready:
-                proc.kill()
-                self.stop()
-                raise CoacdCrash(f"CoACD timed out after {timeout_s:.0f}s")
-            status, payload = pickle.load(proc.stdout)
-        except (EOFError, BrokenPipeError, pickle.UnpicklingError, OSError):
-            try:
-                code = proc.wait(timeout=5)
-            except Exception:
-                code = None
-            self.stop()
-            raise CoacdCrash(f"CoACD aborted (exit code {code})") from None
-        if status != "ok":
-            raise CoacdCrash(f"CoACD failed: {payload}")
-        return payload
-
-
-_WORKER: _CoacdWorker | None = None
-
-
-def run_coacd(tm, settings: dict, isolated: bool = True) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Raw CoACD parts of ``tm``; ``isolated`` runs it in a child process (crash-safe)."""
-    global _WORKER
-    v = np.ascontiguousarray(tm.vertices, dtype=np.float64)
-    f = np.ascontiguousarray(tm.faces, dtype=np.int64)
-    if not isolated:
-        coacd = _coacd()
-        return [(np.asarray(a), np.asarray(b)) for a, b in coacd.run_coacd(coacd.Mesh(v, f), **settings)]
-    if _WORKER is None:
-        import atexit
-
-        _WORKER = _CoacdWorker()
-        atexit.register(_WORKER.stop)
-    return _WORKER.run(v, f, dict(settings))
-
-
-def _hull(vertices):
-    import trimesh
-
-    h = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), process=False).convex_hull
-    return np.asarray(h.vertices), np.asarray(h.faces), float(h.volume)
-
-
-def _decimate_hull(v: np.ndarray, max_vertices: int) -> np.ndarray:
-    """Keep at most ``max_vertices`` hull vertices (farthest-point sampling; deterministic)."""
-    if len(v) <= max_vertices:
-        return v
-    c = v.mean(axis=0)
-    idx = [int(np.argmax(np.linalg.norm(v - c, axis=1)))]
-    d = np.linalg.norm(v - v[idx[0]], axis=1)
-    for _ in range(max_vertices - 1):
-        i = int(np.argmax(d))
-        idx.append(i)
-        d = np.minimum(d, np.linalg.norm(v - v[i], axis=1))
-    return v[sorted(idx)]
-
-
-def bisect_hulls(tm, max_ratio: float = 1.08, depth: int = 5, max_vertices: int = 64):
-    """Fallback decomposition: split along the longest axis until each piece's hull is tight."""
-    out = []
-    stack = [(trimesh_to_manifold(tm), 0)]
-    while stack:
-        piece, d = stack.pop()
-        vol = piece.volume()
-        if piece.is_empty() or vol <= 0:
-            continue
-        pts = np.asarray(piece.to_mesh().vert_properties, dtype=np.float64)[:, :3]
-        hv, hf, hvol = _hull(pts)
-        if d >= depth or hvol <= max_ratio * vol:
-            hv, hf, _ = _hull(_decimate_hull(hv, max_vertices))
-            out.append((hv, hf))
-            continue
-        b = piece.bounding_box()
-        lo, hi = np.asarray(b[:3]), np.asarray(b[3:])
-        ax = int(np.argmax(hi - lo))
-        n = [0.0, 0.0, 0.0]
-        n[ax] = 1.0
-        above, below = piece.split_by_plane(n, float((lo[ax] + hi[ax]) / 2))
-        for part in (above, below):
-            for q in part.decompose():
-                stack.append((q, d + 1))
-    return out
-
-
-def convex_decomposition(tm, settings: dict, pieces=None, direct_ratio: float = PIECE_DIRECT_RATIO) -> tuple[list, dict]:
-    """Convex hulls approximating ``tm``, sorted deterministically, and a report.
-
-    Without ``pieces``: CoACD on the whole mesh (in a child process; if it
-    aborts it is retried with another seed, then :func:`bisect_hulls` is used).
-    With ``pieces`` (pre-cut parts of ``tm``, same frame): a piece whose
-    convex hull is within ``direct_ratio`` of its volume is its own hull; the
-    others are split by :func:`bisect_hulls` (deterministic and fast; CoACD is
-    slow and erratic on such small pieces).
-    """
-    kw = dict(settings)
-    max_v = int(kw.get("max_ch_vertex", 256))
-    hulls = []
-    report = {"pieces": len(pieces) if pieces else 1, "direct_hulls": 0, "bisected_pieces": 0, "coacd_calls": 0,
-              "fallbacks": []}
-    if pieces:
-        for piece in pieces:
-            hv, hf, hvol = _hull(piece.vertices)
-            if hvol <= direct_ratio * float(piece.volume):
-                hv, hf, _ = _hull(_decimate_hull(hv, max_v))
-                hulls.append((hv, hf))
-                report["direct_hulls"] += 1
-            else:
-                hulls.extend(bisect_hulls(piece, max_ratio=PIECE_BISECT_RATIO, depth=4, max_vertices=max_v))
-                report["bisected_pieces"] += 1
-    else:
-        parts = None
-        for attempt in range(2):
-            try:
-                report["coacd_calls"] += 1
-                parts = run_coacd(tm, dict(kw, seed=int(kw.get("seed", 0)) + attempt))
-                break
-            except CoacdCrash as exc:
-                report["fallbacks"].append(f"attempt {attempt}: {exc}")
-        if parts is None:
-            report["fallbacks"].append("bisection fallback")
-            hulls.extend(bisect_hulls(tm, max_vertices=max_v))
-        else:
-            for v, _f in parts:
-                if len(v) < 4:
-                    continue
-                try:
-                    hv, hf, hvol = _hull(v)
-                except Exception:
-                    continue
-                if hvol > 0:
-                    hulls.append((hv, hf))
-    if not hulls:
-        raise MeshError("convex decomposition returned no usable hull")
-    hulls.sort(key=lambda vf: tuple(np.round(vf[0].mean(axis=0), 6)) + (len(vf[0]),))
-    return hulls, report
-
-
-def hulls_union_volume(hulls) -> float:
-    import manifold3d as mf
-
-    ms = [mf.Manifold.hull_points(np.asarray(v, dtype=np.float64)) for v, _ in hulls]
-    return float(mf.Manifold.batch_boolean(ms, mf.OpType.Add).volume())
-
-
-def _hull_ratio(q) -> float:
-    import manifold3d as mf
-
-    pts = np.asarray(q.to_mesh().vert_properties, dtype=np.float64)[:, :3]
-    return mf.Manifold.hull_points(pts).volume() / max(q.volume(), 1e-12)
-
-
-def _merge_runs(pieces, merge_ratio: float):
-    """Merge consecutive pieces while the merged piece is connected and its hull stays tight."""
-    out, run = [], None
-    for piece in pieces:
-        if run is not None:
-            merged = run + piece
-            if len(merged.decompose()) == 1 and _hull_ratio(merged) <= merge_ratio:
-                run = merged
-                continue
-            out.extend(q for q in run.decompose() if q.volume() > 1e-9)
-        run = piece
-    if run is not None:
-        out.extend(q for q in run.decompose() if q.volume() > 1e-9)
-    return out
-
-
-def sector_pieces(m, sectors: int, z_levels=(), merge_ratio: float = 1.03):
-    """Cut a manifold (axis of revolution = z through the origin) into angular sectors and z bands.
-
-    Within each band, neighbouring sectors are merged while the convex hull
-    of the merged piece stays within ``merge_ratio`` of its volume (a flat
-    floor becomes one piece; a curved wall stays one piece per sector).
-    """
-    import manifold3d as mf
-
-    from sbgrasp.assets.families import poly
-
-    bb = m.bounding_box()
-    rbig = 10.0 * max(abs(x) for x in bb) + 1.0
-    zs = [bb[2] - 1.0] + sorted(z_levels) + [bb[5] + 1.0]
-    out = []
-    for z0, z1 in zip(zs[:-1], zs[1:]):
-        band = m ^ mf.Manifold.cube([2 * rbig, 2 * rbig, z1 - z0]).translate([-rbig, -rbig, z0])
-        if band.is_empty():
-            continue
-        row = []
-        for k in range(sectors):
-            a0, a1 = 2 * np.pi * k / sectors, 2 * np.pi * (k + 1) / sectors
-            pts = [(0.0, 0.0)] + [(rbig * np.cos(a), rbig * np.sin(a)) for a in np.linspace(a0, a1, 4)]
-            piece = band ^ poly(pts).extrude(z1 - z0 + 2.0).translate([0, 0, z0 - 1.0])
-            if not piece.is_empty() and piece.volume() > 1e-9:
-                row.append(piece)
-        out.extend(_merge_runs(row, merge_ratio))
-    return out
-
-
-def grid_pieces(m, cell: float, merge_ratio: float = 1.05):
-    """Cut a manifold by a grid of axis-aligned planes about ``cell`` apart (thin plates, rings, slots).
-
-    Consecutive cells along the last cut axis are merged back while their hull stays tight.
-    """
-    bb = m.bounding_box()
-    pieces = [m]
-    for ax in range(3):
-        ext = bb[ax + 3] - bb[ax]
-        k = int(round(ext / cell))
-        if k < 2:
-            continue
-        cuts = np.linspace(bb[ax], bb[ax + 3], k + 1)[1:-1]
-        n = [0.0, 0.0, 0.0]
-        n[ax] = 1.0
-        new = []
-        for p in pieces:
-            rest = p
-            for c in cuts:
-                upper, lower = rest.split_by_plane(n, float(c))
-                new.extend(q for q in lower.decompose() if q.volume() > 1e-9)
-                rest = upper
-                if rest.is_empty():
-                    break
-            new.extend(q for q in rest.decompose() if q.volume() > 1e-9)
-        pieces = new
-    return _merge_runs(pieces, merge_ratio)
-
-
-def precut_pieces(m, plan: dict):
-    """Pieces of ``m`` (mm) for a pre-cut plan: ``sectors`` (+ ``z_mm``) or ``grid_mm``."""
-    if "sectors" in plan:
-        return sector_pieces(m, int(plan["sectors"]), plan.get("z_mm", ()))
-    if "grid_mm" in plan:
-        return grid_pieces(m, float(plan["grid_mm"]))
-    raise ValueError(f"unknown pre-cut plan {plan}")
-
-
-# --------------------------------------------------------------------------- stable poses
-
-
-def _quat_xyzw(R: np.ndarray) -> list[float]:
-    from scipy.spatial.transform import Rotation
-
-    q = Rotation.from_matrix(R).as_quat()
-    if q[3] < 0:
-        q = -q
-    return [float(x) for x in q]
-
-
-def pose_candidates(support, com: np.ndarray, settings: dict | None = None) -> list[dict]:
-    """Resting-pose classes of a solid whose contact geometry is ``support`` (most probable first).
-
-    ``support``: mesh whose convex hull touches the plane (the collision
-    hulls' vertices, so the poses are those of the simulated body). trimesh's
-    quasi-static estimate gives one pose per hull face; poses are merged
-    into classes when their up-direction (object frame) is within
-    ``merge_angle_deg`` or when they share height and probability (a symmetry
-    class, e.g. the side faces of a cylinder or the faces of a sphere).
-    Returns dicts with ``R`` (object -> world rotation), ``z``, ``p``.
-    """
-    import trimesh
-
-    s = dict(STABLE_POSE_SETTINGS, **(settings or {}))
-    with np.errstate(all="ignore"):
-        transforms, probs = trimesh.poses.compute_stable_poses(support, center_mass=np.asarray(com))
-    verts = np.asarray(support.convex_hull.vertices)
-    cands = []
-    for T, p in zip(transforms, probs):
-        R = np.asarray(T)[:3, :3]
-        z = float(-np.min((verts @ R.T)[:, 2]))
-        up_obj = R.T @ np.array([0.0, 0.0, 1.0])
-        cands.append({"R": R, "z": z, "p": float(p), "up": up_obj})
-    cands.sort(key=lambda c: -c["p"])
-    cos_t = np.cos(np.radians(s["merge_angle_deg"]))
-    classes: list[dict] = []
-    for c in cands:
-        for k in classes:
-            same_up = float(np.dot(k["up"], c["up"])) > cos_t
-            same_sym = abs(k["z"] - c["z"]) < 5e-4 and abs(k["p0"] - c["p"]) <= 0.03 * max(k["p0"], c["p"]) + 1e-6
-            if same_up or same_sym:
-                k["p"] += c["p"]
-                break
-        else:
-            classes.append(dict(c, p0=c["p"]))
-    total = sum(k["p"] for k in classes) or 1.0
-    for k in classes:
-        k["p"] /= total
-    classes.sort(key=lambda k: -k["p"])
-    return classes
-
-
-def finalize_poses(classes: list[dict], settings: dict | None = None) -> list[dict]:
-    """Keep the most probable (>= ``min_probability``) classes; pad with yaw copies up to ``min_distinct``.
-
-    Padding happens only when the object genuinely has fewer distinct poses
-    (a ball, a bowl): yaw-rotated copies of the most probable pose share its
-    probability.
-    """
-    s = dict(STABLE_POSE_SETTINGS, **(settings or {}))
-    keep = [k for k in classes if k["p"] >= s["min_probability"]] or classes[:1]
-    keep = keep[: s["max_poses"]]
-    out = [{"quat_xyzw": _quat_xyzw(k["R"]), "z_m": k["z"], "probability": k["p"]} for k in keep]
-    if len(out) < s["min_distinct"] and out:
-        base = keep[0]
-        n_copies = s["min_distinct"] - len(out) + 1
-        share = base["p"] / n_copies
-        out[0]["probability"] = share
-        for i in range(1, n_copies):
-            a = 2 * np.pi * i / n_copies
-            Rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-            out.append({"quat_xyzw": _quat_xyzw(Rz @ base["R"]), "z_m": base["z"], "probability": share, "yaw_copy": True})
-        out.sort(key=lambda d: -d["probability"])
-    for d in out:
-        d["quat_xyzw"] = [round(x, 8) for x in d["quat_xyzw"]]
-        d["z_m"] = round(d["z_m"], 7)
-        d["probability"] = round(d["probability"], 6)
-    return out
-
-
-def stable_poses(support, com: np.ndarray, settings: dict | None = None) -> list[dict]:
-    """Distinct resting poses (no physics check): :func:`pose_candidates` + :func:`finalize_poses`."""
-    return finalize_poses(pose_candidates(support, com, settings), settings)
-
-
-def _link_pose(pb, body):
-    """URDF link-frame pose (PyBullet's base pose is the inertial frame)."""
-    pos, orn = pb.getBasePositionAndOrientation(body)
-    dyn = pb.getDynamicsInfo(body, -1)
-    ip, io = pb.invertTransform(dyn[3], dyn[4])
-    return pb.multiplyTransforms(pos, orn, ip, io)
-
-
-class _quiet_stdout:
-    """Silence C-level stdout (fd 1) inside the block."""
-
-    def __enter__(self):
-        try:
-            sys.stdout.flush()
-            self.saved = os.dup(1)
-            self.null = os.open(os.devnull, os.O_WRONLY)
-            os.dup2(self.null, 1)
-        except OSError:
-            self.saved = None
-        return self
-
-    def __exit__(self, *exc):
-        if self.saved is not None:
-            os.dup2(self.saved, 1)
-            os.close(self.saved)
-            os.close(self.null)
-
-
-def check_poses_in_sim(urdf_path: Path, classes: list[dict], hold_s: float = POSE_CHECK_S,
-                       max_tilt_deg: float = POSE_CHECK_TILT_DEG) -> list[bool]:
-    """For each pose class: placed 0.5 mm above a plane, does the body stay (tilt < ``max_tilt_deg``)?"""
-    from sbgrasp.sim.world import World
-
-    ok = []
-    with _quiet_stdout():  # PyBullet prints its build banner on connect
-        world = World()
-    with world:
-        pb = world.pb
-        for k in classes:
-            world.reset()
-            plane = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_PLANE), -1, [0, 0, 0])
-            pb.changeDynamics(plane, -1, lateralFriction=world.physics.default_lateral_friction)
-            q = _quat_xyzw(k["R"])
-            body = world.load_urdf(urdf_path, (0, 0, k["z"] + 5e-4), q, flags=pb.URDF_USE_INERTIA_FROM_FILE)
-            world.step(world.steps_for(hold_s))
-            _, q1 = _link_pose(pb, body)
-            d = abs(float(np.dot(np.asarray(q1), np.asarray(q))))
-            ok.append(2.0 * np.degrees(np.arccos(min(1.0, d))) < max_tilt_deg)
-    return ok
-
-
 # --------------------------------------------------------------------------- writing one object
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for chunk in iter(lambda: fh.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _r(x, nd=9):
@@ -724,9 +154,9 @@ def write_object(
             p.apply_translation(offset)
     props = mass_properties(tm, mass_kg)
     t0 = time.perf_counter()
-    hv, hf, hvol = _hull(tm.vertices)
+    hv, hf, hvol = convex_hull(tm.vertices)
     if preview or (not pieces and hvol <= SINGLE_HULL_RATIO * props["volume_m3"]):
-        hv, hf, _ = _hull(_decimate_hull(hv, SINGLE_HULL_MAX_VERTICES))
+        hv, hf, _ = convex_hull(decimate_hull(hv, SINGLE_HULL_MAX_VERTICES))
         hulls, report = [(hv, hf)], {"pieces": 1, "direct_hulls": 1, "coacd_calls": 0, "fallbacks": []}
     else:
         with np.errstate(all="ignore"):  # trimesh divides by zero on sliver pieces (they are skipped)
@@ -855,23 +285,11 @@ def _build_one_star(args):
     return build_one(spec, Path(root), seed, preview)
 
 
-def file_checksums(folder: Path) -> dict:
-    return {f: sha256_file(folder / f) for f in FILES if (folder / f).is_file()}
-
-
-def write_manifest(root: Path, records: dict[str, dict], specs: list[ObjectSpec], seed: int, info: dict) -> dict:
+def manifest_header(seed: int = SEED) -> dict:
+    """The build settings the manifest records (before the build run and the object list)."""
     from sbgrasp.assets.families import GENERATOR_VERSION
 
-    objects = []
-    for spec in specs:
-        folder = root / spec.name
-        if not (folder / META_FILE).is_file():
-            continue
-        rec = dict(records.get(spec.name, {"name": spec.name, "family": spec.family, "split": spec.split}))
-        rec["files"] = file_checksums(folder)
-        objects.append(rec)
-    total_bytes = sum((root / o["name"] / f).stat().st_size for o in objects for f in o["files"])
-    manifest = {
+    return {
         "generator_version": GENERATOR_VERSION,
         "seed": seed,
         "n_variants": N_VARIANTS,
@@ -889,13 +307,7 @@ def write_manifest(root: Path, records: dict[str, dict], specs: list[ObjectSpec]
             "visual_max_faces": VISUAL_MAX_FACES,
             "variant_mass_rule": "canonical object gets the YCB mass; variants keep the canonical density",
         },
-        "build": info,
-        "n_objects": len(objects),
-        "library_bytes": total_bytes,
-        "objects": objects,
     }
-    (root / MANIFEST_FILE).write_text(json.dumps(manifest, indent=1) + "\n")
-    return manifest
 
 
 def _family_precuts() -> dict:
@@ -939,7 +351,7 @@ def build_library(
 
     ``only``: object names or shell-style patterns (``"mug*"`` is the mug and its variants).
     """
-    from sbgrasp.assets.catalogue import clear_cache
+    from sbgrasp.catalogue import clear_cache
     from sbgrasp.paths import objects_dir
 
     root = Path(out_root) if out_root is not None else objects_dir()
@@ -1020,27 +432,11 @@ def build_library(
                      "failures": failures},
         "versions": _versions(),
     }
-    manifest = write_manifest(root, records, specs, seed, info)
+    entries = [records.get(s.name, {"name": s.name, "family": s.family, "split": s.split}) for s in specs]
+    manifest = write_manifest(root, entries, manifest_header(seed), info)
     clear_cache()
     log(f"built {len(todo) - len(failures)}/{len(todo)} object(s) in {total:.1f}s; "
         f"library: {manifest['n_objects']} objects, {manifest['library_bytes'] / 1e6:.1f} MB")
     if failures:
         raise RuntimeError(f"{len(failures)} object(s) failed: {failures}")
     return manifest
-
-
-def verify_manifest(root: Path | None = None) -> list[str]:
-    """Problems found (checksum mismatch, missing file); empty list when the library matches its manifest."""
-    from sbgrasp.paths import objects_dir
-
-    root = Path(root) if root is not None else objects_dir()
-    manifest = json.loads((root / MANIFEST_FILE).read_text())
-    problems = []
-    for o in manifest["objects"]:
-        for f, sha in o["files"].items():
-            p = root / o["name"] / f
-            if not p.is_file():
-                problems.append(f"missing {p}")
-            elif sha256_file(p) != sha:
-                problems.append(f"checksum mismatch {p}")
-    return problems

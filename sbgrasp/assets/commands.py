@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from sbgrasp.assets.catalogue import SCALE_CLASSES, SPLITS
+from sbgrasp.catalogue import SCALE_CLASSES, SPLITS
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -85,7 +85,7 @@ def run_build(args) -> int:
 
 
 def _selected(args):
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
 
     return load_catalogue().select(scale_classes=args.scale_class, splits=args.split,
                                    canonical_only=getattr(args, "canonical_only", False))

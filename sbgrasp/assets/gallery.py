@@ -26,12 +26,11 @@ def _look_at(pb, target, extent_m: float, size: int):
 
 
 def _lowest_z(obj_path) -> float:
-    zmin = 0.0
-    with open(obj_path, encoding="utf-8") as fh:
-        for line in fh:
-            if line.startswith("v "):
-                zmin = min(zmin, float(line.split()[3]))
-    return -zmin
+    """How far the mesh reaches below its origin (0 if it does not)."""
+    from sbgrasp.assets.meshes import obj_vertices
+
+    z = obj_vertices(obj_path)[:, 2]
+    return -min(0.0, float(z.min())) if len(z) else 0.0
 
 
 def render_tile(world, body_id: int, size: int = 192) -> np.ndarray:
@@ -91,7 +90,7 @@ def render_gallery(out_path: str | Path, objects: Iterable | None = None, cols: 
     Each object stands on a plane in its modelling orientation, viewed from
     above at 35 degrees; the label gives name, scale class, split and box.
     """
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
     from sbgrasp.sim.world import World
 
     objs = list(objects) if objects is not None else list(load_catalogue())

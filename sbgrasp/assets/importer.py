@@ -314,7 +314,7 @@ def voxel_remesh(tm, resolution: int = 32):
     lo = origin - pitch
     hi = origin + (np.array(occ.shape) + 1) * pitch
     m = mf.Manifold.level_set(sdf, [*lo, *hi], pitch * 1.2)
-    from sbgrasp.assets.build import manifold_to_trimesh
+    from sbgrasp.assets.meshes import manifold_to_trimesh
 
     out = manifold_to_trimesh(m)
     if len(out.faces) == 0:
@@ -409,7 +409,7 @@ def classify_scale(extents_m) -> str:
 
 def coacd_settings_for(collision: str = "default", overrides: dict | None = None) -> dict:
     """The CoACD settings of an import: the library's, the ``fine`` preset on top, then ``overrides``."""
-    from sbgrasp.assets.build import COACD_SETTINGS
+    from sbgrasp.assets.hulls import COACD_SETTINGS
 
     if collision not in COLLISION_PRESETS:
         raise MeshImportError(f"unknown collision preset {collision!r}; use one of {', '.join(COLLISION_PRESETS)}")
@@ -482,8 +482,9 @@ def import_mesh(
     on top of that (e.g. ``{"threshold": 0.01}``). A collision / mesh volume ratio
     outside :data:`COLLISION_RATIO_RANGE` adds a warning to the report.
     """
-    from sbgrasp.assets.build import check_solid, write_object
-    from sbgrasp.assets.catalogue import META_FILE, SCALE_CLASSES, clear_cache, read_library
+    from sbgrasp.assets.build import write_object
+    from sbgrasp.assets.meshes import check_solid
+    from sbgrasp.catalogue import META_FILE, SCALE_CLASSES, clear_cache, read_library
     from sbgrasp.paths import objects_dir, user_library_dir
 
     if not isinstance(name, str) or not _NAME_RE.match(name):

@@ -9,7 +9,7 @@ import numpy as np
 import trimesh
 from scipy.spatial.transform import Rotation
 
-from sbgrasp.assets.catalogue import Catalogue, ObjectInfo, StablePose
+from sbgrasp.catalogue import Catalogue, ObjectInfo, StablePose
 
 
 def _object(folder: Path, name: str, mesh: trimesh.Trimesh, mass: float, scale_class: str) -> ObjectInfo:

@@ -1,4 +1,4 @@
-"""URDF and OBJ writers for single-link rigid objects (pure text; no simulator import).
+"""URDF writer for single-link rigid objects (pure text; no simulator import; OBJ text: :mod:`sbgrasp.assets.meshes`).
 
 The URDF carries the object's mass, its full inertia tensor about the centre
 of mass (in the object frame) and the contact parameters. Note that PyBullet
@@ -10,7 +10,6 @@ are always taken from the file.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Sequence
 from xml.sax.saxutils import escape
 
@@ -75,70 +74,3 @@ def urdf_text(
   </link>
 </robot>
 """
-
-
-def obj_text(vertices: np.ndarray, faces: np.ndarray, header: str = "", digits: int = 6) -> str:
-    """Wavefront OBJ of one triangle mesh (1-based indices, ``digits`` decimals in metres)."""
-    lines = [f"# {h}" for h in header.splitlines()] if header else []
-    fmt = f"v %.{digits}f %.{digits}f %.{digits}f"
-    lines.extend(fmt % tuple(v) for v in np.asarray(vertices, dtype=np.float64))
-    lines.extend("f %d %d %d" % tuple(f) for f in (np.asarray(faces, dtype=np.int64) + 1))
-    return _clean_zeros("\n".join(lines) + "\n")
-
-
-def compound_obj_text(parts: Sequence[tuple[np.ndarray, np.ndarray]], header: str = "", digits: int = 6) -> str:
-    """Multi-part OBJ: one ``o``/``g`` group per convex hull, as PyBullet's V-HACD output.
-
-    PyBullet turns each group into one convex hull of a compound collision shape.
-    """
-    lines = [f"# {h}" for h in header.splitlines()] if header else []
-    fmt = f"v %.{digits}f %.{digits}f %.{digits}f"
-    base = 1
-    for i, (v, f) in enumerate(parts):
-        lines.append(f"o hull_{i:03d}")
-        lines.append(f"g hull_{i:03d}")
-        lines.extend(fmt % tuple(p) for p in np.asarray(v, dtype=np.float64))
-        lines.extend("f %d %d %d" % tuple(t) for t in (np.asarray(f, dtype=np.int64) + base))
-        base += len(v)
-    return _clean_zeros("\n".join(lines) + "\n")
-
-
-def _clean_zeros(text: str) -> str:
-    # "-0.000000" -> "0.000000" so the files do not depend on the sign of rounding noise
-    import re
-
-    return re.sub(r"-(0\.0+)(?=[\s\n])", r"\1", text)
-
-
-def read_obj_parts(path: str | Path) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Parse a (multi-part) OBJ into [(vertices, faces 0-based)], one entry per ``o``/``g`` group.
-
-    Only ``v`` and triangle/polygon ``f`` records are read (polygons fanned).
-    """
-    parts: list[tuple[list, list]] = []
-    verts: list[list[float]] = []
-    cur: list | None = None
-    for line in Path(path).read_text().splitlines():
-        if line.startswith("v "):
-            verts.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith(("o ", "g ")):
-            if cur is None or cur:
-                cur = []
-                parts.append(([], cur))
-        elif line.startswith("f "):
-            if cur is None:
-                cur = []
-                parts.append(([], cur))
-            idx = [int(tok.split("/")[0]) for tok in line.split()[1:]]
-            idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
-            for k in range(1, len(idx) - 1):
-                cur.append([idx[0], idx[k], idx[k + 1]])
-    V = np.asarray(verts, dtype=np.float64).reshape(-1, 3)
-    out = []
-    for _, faces in parts:
-        if not faces:
-            continue
-        F = np.asarray(faces, dtype=np.int64)
-        used, inv = np.unique(F.ravel(), return_inverse=True)
-        out.append((V[used], inv.reshape(-1, 3)))
-    return out

@@ -6,6 +6,7 @@ Modules (import what you need; nothing heavy is imported here):
 * :mod:`~sbgrasp.data.generate` -- scenes, rendered frames, scene collision labels, clean clouds, manifest;
 * :mod:`~sbgrasp.data.presets` -- the ``tiny`` / ``default`` / ``paper`` dataset configurations;
 * :mod:`~sbgrasp.data.layout` -- the on-disk layout of a generated dataset and its readers;
+* :mod:`~sbgrasp.data.frame_labels` -- the objects' labels per frame, scene collisions applied;
 * :mod:`~sbgrasp.data.dataset` -- the torch ``Dataset`` of training samples (+ collate);
 * :mod:`~sbgrasp.data.ncm` -- Noisy-clean Mix;
 * :mod:`~sbgrasp.data.histogram` -- the SBL width histogram and weights;

@@ -17,11 +17,11 @@ Fang et al., CVPR 2020, and of its GraspNet-baseline code):
   between the contacts (a box's side length). No contact on either side, or a
   jaw that starts inside the object (wider than 0.10 m there), means "no grasp";
 * **friction**: the smallest mu in 0.1, 0.2, ..., 1.0 that passes the antipodal
-  test at the two contacts (:mod:`sbgrasp.evaluation.force_closure`), or none;
+  test at the two contacts (:mod:`sbgrasp.geometry.force_closure`), or none;
 * **self-collision**: whether the box gripper (height 0.02, finger width 0.01,
   palm depth 0.02, fingers from x = -0.02 to x = depth), opened to the contact
   width plus ``jaw_clearance_m`` on each side (capped at 0.10 m), intersects the
-  object itself (ray probes through the boxes, :func:`sbgrasp.evaluation.collision.mesh_collisions`);
+  object itself (ray probes through the boxes, :func:`sbgrasp.geometry.collision.mesh_collisions`);
 * **tolerance** (GraspNet-baseline's ``generate_tolerance_label.py``): the largest
   radius r in 0, 1, ..., 50 mm such that at least 80 % of the labelled points
   within r of p have a collision-free grasp with mu <= 0.55 at the same
@@ -50,8 +50,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sbgrasp.evaluation.collision import GripperGeometry, mesh_collisions
-from sbgrasp.evaluation.force_closure import (
+from sbgrasp.assets.meshes import load_mesh
+from sbgrasp.geometry.collision import GripperGeometry, mesh_collisions
+from sbgrasp.geometry.force_closure import (
     LABEL_MU_GRID, MeshRaycaster, antipodal_min_mu, find_contacts, mu_code,
 )
 from sbgrasp.grasp import (DEPTH_BINS_M, JAW_CLEARANCE_M, MAX_WIDTH_M, NUM_ANGLES, NUM_VIEWS, generate_views,
@@ -404,15 +405,6 @@ def default_cache_dir() -> Path:
 def cache_path(name: str, mesh_path: str | Path, config: AnnotationConfig, cache_dir: str | Path | None = None) -> Path:
     key = content_hash(mesh_path, config)[:20]
     return Path(cache_dir or default_cache_dir()) / f"{name}-{key}.npz"
-
-
-def load_mesh(mesh_path: str | Path):
-    import trimesh
-
-    mesh = trimesh.load(str(mesh_path), force="mesh", process=False)
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ValueError(f"{mesh_path}: not a triangle mesh")
-    return mesh
 
 
 def annotate_object(mesh_path: str | Path, config: AnnotationConfig | None = None,

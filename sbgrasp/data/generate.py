@@ -37,12 +37,13 @@ import numpy as np
 
 from sbgrasp.data import layout
 from sbgrasp.data.annotate import (
-    ANNOTATION_VERSION, AnnotationConfig, ObjectLabels, annotate_library, file_sha256, grasp_rotations, load_mesh,
+    ANNOTATION_VERSION, AnnotationConfig, ObjectLabels, annotate_library, file_sha256, grasp_rotations,
 )
-from sbgrasp.evaluation.collision import (
+from sbgrasp.assets.meshes import load_mesh
+from sbgrasp.geometry.collision import (
     DEFAULT_GRIPPER, GripperGeometry, mesh_collisions, plane_collisions, surface_points,
 )
-from sbgrasp.evaluation.force_closure import MeshRaycaster
+from sbgrasp.geometry.force_closure import MeshRaycaster
 
 FORMAT = "sbgrasp-graspnet-dataset"
 FORMAT_VERSION = 1
@@ -222,7 +223,7 @@ def scene_collision_labels(objects: list[tuple[ObjectLabels, object, np.ndarray]
     skips grasp points farther from them than the gripper reaches, then (point, view) pairs
     whose swept cylinder (all angles and depths, the widest valid opening) holds none of
     them; the remaining grasps get the ray probes of
-    :func:`sbgrasp.evaluation.collision.mesh_collisions`.
+    :func:`sbgrasp.geometry.collision.mesh_collisions`.
     """
     from scipy.spatial import cKDTree
 
@@ -504,7 +505,7 @@ def _run_scene(job):
 
 
 def _catalogue_from_folders(folders):
-    from sbgrasp.assets.catalogue import Catalogue, load_catalogue, read_library
+    from sbgrasp.catalogue import Catalogue, load_catalogue, read_library
 
     if folders is None:
         return load_catalogue()

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from sbgrasp.data.annotate import grasp_rotations
-from sbgrasp.data.dataset import FrameLabelSource
+from sbgrasp.data.frame_labels import FrameLabelSource
 from sbgrasp.data.layout import DatasetDir
 from sbgrasp.grasp import GRASP_HEIGHT_M, save_grasps
 

@@ -68,7 +68,7 @@ def compute_histogram(data_dir: str | Path, split: str = "train", visible_thresh
     """Count C_i over every frame of ``split`` (all visible labelled points, no random sampling)."""
     from scipy.spatial import cKDTree
 
-    from sbgrasp.data.dataset import FrameLabelSource
+    from sbgrasp.data.frame_labels import FrameLabelSource
     from sbgrasp.data.layout import DatasetDir
 
     ds = DatasetDir(data_dir)

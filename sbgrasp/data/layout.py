@@ -151,7 +151,7 @@ class DatasetDir:
         p = rec.get("mesh_path")
         if p and Path(p).is_file():
             return Path(p)
-        from sbgrasp.assets.catalogue import load_catalogue
+        from sbgrasp.catalogue import load_catalogue
 
         return Path(load_catalogue().get(name).visual_mesh_path)
 

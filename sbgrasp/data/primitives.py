@@ -4,7 +4,7 @@ For tests and smoke runs that must not depend on the procedural library being
 built: :func:`write_primitive_library` writes ``<folder>/<name>/`` with
 ``visual.obj``, ``collision.obj`` (the same convex mesh), ``model.urdf`` and
 ``meta.json`` (one upright resting pose), and returns a
-:class:`~sbgrasp.assets.catalogue.Catalogue` of them.
+:class:`~sbgrasp.catalogue.Catalogue` of them.
 """
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sbgrasp.assets.catalogue import Catalogue, read_library
-from sbgrasp.assets.urdf import obj_text, urdf_text
+from sbgrasp.catalogue import Catalogue, read_library
+from sbgrasp.assets.meshes import obj_text
+from sbgrasp.assets.urdf import urdf_text
 
 #: name -> (kind, size in metres, scale class, split)
 PRIMITIVES = {

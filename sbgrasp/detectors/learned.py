@@ -137,7 +137,7 @@ def _world_grasps(grasps: np.ndarray, inp: DetectorInput):
 
 def table_collisions(grasps: np.ndarray, inp: DetectorInput) -> np.ndarray:
     """(n,) bool: the box gripper of each camera-frame grasp reaches below the table plane."""
-    from sbgrasp.evaluation.collision import plane_collisions
+    from sbgrasp.geometry.collision import plane_collisions
     from sbgrasp.grasp import DEPTH, WIDTH
 
     g, R, t = _world_grasps(grasps, inp)
@@ -156,7 +156,7 @@ def fit_above_table(grasps: np.ndarray, inp: DetectorInput, clearance_m: float =
     leave less than ``min_depth_m`` of fingertip past the grasp point, or where the approach does
     not point downwards (no shift along it raises the gripper). Grasps clear of the table keep
     their depth."""
-    from sbgrasp.evaluation.collision import plane_clearance
+    from sbgrasp.geometry.collision import plane_clearance
     from sbgrasp.grasp import DEPTH, WIDTH
 
     g, R, t = _world_grasps(grasps, inp)
@@ -270,8 +270,18 @@ def _factory(variant: str, strategy: str):
 
 
 LEARNED_DETECTORS = ("baseline", "full", "full+fs", "full+obs")
+_VARIANT_STRATEGY = {"baseline": ("baseline", "plain"), "full": ("full", "plain"),
+                     "full+fs": ("full", "fs"), "full+obs": ("full", "obs")}
 
-register_detector("baseline", _factory("baseline", "plain"))
-register_detector("full", _factory("full", "plain"))
-register_detector("full+fs", _factory("full", "fs"))
-register_detector("full+obs", _factory("full", "obs"))
+
+def factories() -> dict:
+    """The learned detectors by registry name: ``{name: make(**kw) -> LearnedDetector}``, for the
+    registry to register (:mod:`sbgrasp.detectors.registry` calls it; this module needs no registry)."""
+    return {name: _factory(*_VARIANT_STRATEGY[name]) for name in LEARNED_DETECTORS}
+
+
+# TODO(layering): drop this import and loop once registry._builtin() registers factories() itself
+# (the learned <-> registry cycle; tests/test_layering.py PENDING)
+for _name, _make in factories().items():
+    register_detector(_name, _make)
+del _name, _make

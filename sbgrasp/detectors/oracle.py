@@ -18,7 +18,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from sbgrasp.assets import diana7
+from sbgrasp.robot import diana7
 from sbgrasp.detectors.base import DetectorInput
 from sbgrasp.detectors.sampler import SamplerConfig, sample_grasps
 from sbgrasp.grasp import transform_grasp_array
@@ -47,7 +47,7 @@ def _centre_of_mass(mesh_path: str) -> np.ndarray:
 @dataclass(frozen=True)
 class HandModel:
     """The hand as boxes in the grasp frame (x = approach, fingertips at x = depth; metres), from
-    :mod:`sbgrasp.assets.diana7`: pads, palm plate, housing, adapter disc (as a box) and a wrist
+    :mod:`sbgrasp.robot.diana7`: pads, palm plate, housing, adapter disc (as a box) and a wrist
     cylinder of ``wrist_length_m`` behind the flange."""
 
     pad_length_m: float = diana7.PAD_LENGTH_M

@@ -1,8 +1,9 @@
-"""Grasp evaluation: force closure, box-gripper collision, and the AP metric (graspnetAPI protocol).
+"""Grasp evaluation: the AP metric (graspnetAPI protocol) and detector predictions on a dataset.
 
-Modules (numpy / open3d only; nothing here imports pybullet or torch):
+Modules (nothing here imports pybullet or torch at module level):
 
-* :mod:`~sbgrasp.evaluation.force_closure` -- ray-cast jaw contacts and the antipodal test;
-* :mod:`~sbgrasp.evaluation.collision` -- the GraspNet box gripper against points, meshes and the table;
-* :mod:`~sbgrasp.evaluation.ap` -- AP / AP_0.8 / AP_0.4 and the scale-split AP_S / AP_M / AP_L.
+* :mod:`~sbgrasp.evaluation.ap` -- AP / AP_0.8 / AP_0.4 and the scale-split AP_S / AP_M / AP_L;
+* :mod:`~sbgrasp.evaluation.predict` -- run a detector over a dataset's frames for the AP.
+
+The force-closure and box-gripper collision tests it scores with live in :mod:`sbgrasp.geometry`.
 """

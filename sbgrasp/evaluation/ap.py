@@ -40,8 +40,8 @@ from pathlib import Path
 
 import numpy as np
 
-from sbgrasp.evaluation.collision import DEFAULT_GRIPPER, GripperGeometry, point_collisions, surface_points
-from sbgrasp.evaluation.force_closure import (
+from sbgrasp.geometry.collision import DEFAULT_GRIPPER, GripperGeometry, point_collisions, surface_points
+from sbgrasp.geometry.force_closure import (
     EVAL_MU_GRID, MeshRaycaster, antipodal_min_mu, find_contacts, smallest_passing_mu,
 )
 
@@ -103,7 +103,7 @@ _MODELS: dict = {}
 def object_model(mesh_path: str | Path, voxel_m: float = 0.008) -> ObjectModel:
     key = (str(mesh_path), voxel_m)
     if key not in _MODELS:
-        from sbgrasp.data.annotate import load_mesh
+        from sbgrasp.assets.meshes import load_mesh
 
         _MODELS[key] = ObjectModel(load_mesh(mesh_path), voxel_m)
     return _MODELS[key]

@@ -148,3 +148,11 @@ class PointEncoder(nn.Module):
             "sa1_xyz": xyz1, "sa1_features": f1, "sa1_inds": i1,
             "seed_xyz": xyz2, "seed_features": f2, "seed_inds": torch.gather(i1, 1, i2),
         }
+
+
+def make_encoder(cfg) -> PointEncoder:
+    """The :class:`PointEncoder` of a model config (:class:`sbgrasp.nn.models.ModelConfig`: its
+    ``sa1_*``, ``num_seeds``, ``sa2_*`` and ``transformer_*`` fields); shared by the grasp and seg nets."""
+    return PointEncoder(cfg.sa1_npoint, cfg.sa1_radius_m, cfg.sa1_nsample, cfg.sa1_mlp,
+                        cfg.num_seeds, cfg.sa2_radius_m, cfg.sa2_nsample, cfg.sa2_mlp,
+                        cfg.transformer_k, cfg.use_transformer)

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 
 from sbgrasp.grasp import DEPTH_BINS_M, NUM_ANGLES, NUM_VIEWS
-from sbgrasp.nn.encoder import PointEncoder
+from sbgrasp.nn.encoder import make_encoder
 from sbgrasp.nn.grouping import CylinderGrouping
 from sbgrasp.nn.heads import ApproachHead, OperationHead, ToleranceHead, top_view
 from sbgrasp.nn.pointops import pairwise_distance
@@ -189,12 +189,6 @@ def build_model(config: ModelConfig) -> nn.Module:
 
         return SegNet(config)
     return GraspNetModel(config)
-
-
-def make_encoder(cfg: ModelConfig) -> PointEncoder:
-    return PointEncoder(cfg.sa1_npoint, cfg.sa1_radius_m, cfg.sa1_nsample, cfg.sa1_mlp,
-                        cfg.num_seeds, cfg.sa2_radius_m, cfg.sa2_nsample, cfg.sa2_mlp,
-                        cfg.transformer_k, cfg.use_transformer)
 
 
 def count_parameters(model: nn.Module) -> int:

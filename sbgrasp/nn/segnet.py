@@ -23,7 +23,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from sbgrasp.nn.encoder import shared_mlp1d
+from sbgrasp.nn.encoder import make_encoder, shared_mlp1d
 from sbgrasp.nn.pointops import interpolate_features, pairwise_distance
 
 
@@ -45,8 +45,6 @@ class FeaturePropagation(nn.Module):
 class SegNet(nn.Module):
     def __init__(self, config):
         super().__init__()
-        from sbgrasp.nn.models import make_encoder
-
         self.config = config
         self.encoder = make_encoder(config)
         c1 = self.encoder.sa1.out_channels

@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from sbgrasp.assets import diana7
+from sbgrasp.robot import diana7
 from sbgrasp.sim import ik
 from sbgrasp.sim.world import World, pose_matrix
 

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sbgrasp.assets import diana7
+from sbgrasp.robot import diana7
 from sbgrasp.grasp import Grasp
 from sbgrasp.sim import ik
 

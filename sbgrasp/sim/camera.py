@@ -17,39 +17,29 @@ Rendering
 ---------
 The OpenGL projection matrix is built from (fx, fy, cx, cy, W, H, near, far)
 so that a point lands on exactly the pixel the intrinsics predict (tested to
-sub-pixel accuracy). The EGL plugin (hardware OpenGL, Mesa llvmpipe on CPU-only
-machines) samples pixel centres exactly; PyBullet's TinyRenderer samples pixel
-``(i, j)`` at ``(i - 0.5, j + 0.5)``, which :data:`TINY_PIXEL_OFFSET_PX`
-compensates in its projection matrix, so both give the same image geometry.
-The renderer belongs to the :class:`~sbgrasp.sim.world.World`, not to a
-camera: PyBullet routes every render of a client through the EGL plugin once it
-is loaded, and the plugin only sees bodies created after it. So
-:func:`prepare_renderer` decides once per World ("auto": EGL if the World is
-still empty and the plugin loads, else TinyRenderer; ``SBGRASP_DISABLE_EGL=1``
-skips EGL). **Create the first Camera (or call ``prepare_renderer(world)``)
-right after the World, before loading bodies**, or "auto" falls back to tiny.
+sub-pixel accuracy); PyBullet's TinyRenderer samples pixel ``(i, j)`` at
+``(i - 0.5, j + 0.5)``, which :data:`TINY_PIXEL_OFFSET_PX` compensates in its
+projection matrix. Which renderer a World uses (the EGL plugin or TinyRenderer)
+is process-wide state owned by :mod:`sbgrasp.sim.renderer`: **create the first
+Camera (or call ``prepare_renderer(world)``) right after the World, before
+loading bodies**, or "auto" falls back to tiny.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import importlib.util
 import math
-import os
 import time
-import weakref
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sbgrasp.sim import noise as noise_models
+from sbgrasp.sim.renderer import RENDERERS, prepare_renderer
 
 if TYPE_CHECKING:  # pragma: no cover
     from sbgrasp.sim.world import World
-
-RENDERERS = ("auto", "egl", "tiny")
 
 #: TinyRenderer shows at pixel (i, j) what lies at continuous (i - 0.5, j + 0.5);
 #: rendering it with (cx, cy) shifted by this offset removes the half-pixel error.
@@ -427,166 +417,6 @@ class CameraFrame:
         return pts, labels
 
 
-# ----------------------------------------------------------------------------- renderer per world
-#
-# Two PyBullet facts (checked with pybullet 3.2.x, see tests/test_camera.py):
-# * once the eglRenderer plugin is loaded into a client, *every* getCameraImage of
-#   that client goes through it (ER_TINY_RENDERER gives the identical EGL image),
-#   and without it ER_BULLET_HARDWARE_OPENGL silently falls back to TinyRenderer
-#   in DIRECT mode; so the renderer is a property of the World, not of a camera;
-# * the plugin only sees bodies created after it was loaded (earlier ones render
-#   as empty background), and it survives resetSimulation;
-# * the plugin keeps process-wide state: two live clients with it loaded in one
-#   process corrupt each other's images (and closing one can crash the other),
-#   while one EGL World at a time (sequentially, or beside TinyRenderer Worlds)
-#   works.
-# Hence the renderer is decided once per World, by the first Camera (or an early
-# prepare_renderer call), and never changes afterwards; EGL is only loaded while
-# the World holds no bodies and no other live World of this process uses EGL.
-
-
-@dataclass(frozen=True)
-class RendererState:
-    """What a World renders with: ``name`` "egl" | "tiny" | "opengl" (GUI), the plugin id, and why."""
-
-    name: str
-    plugin_id: int = -1
-    reason: str = ""
-
-
-# The decision lives on the World itself (``world.renderer_state``). The one
-# process-wide fact kept here is which live Worlds hold the EGL plugin, because the
-# plugin's own state is process-wide (weak references: an entry goes with its World).
-_EGL_WORLDS: "weakref.WeakSet[World]" = weakref.WeakSet()
-
-
-@contextlib.contextmanager
-def _quiet_native_output():
-    """Silence C-level stdout/stderr (the EGL plugin's banner); best effort."""
-    saved = []
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-    except OSError:
-        yield
-        return
-    try:
-        for fd in (1, 2):
-            try:
-                saved.append((fd, os.dup(fd)))
-                os.dup2(devnull, fd)
-            except OSError:
-                pass
-        yield
-    finally:
-        for fd, copy in saved:
-            try:
-                os.dup2(copy, fd)
-            finally:
-                os.close(copy)
-        os.close(devnull)
-
-
-def _egl_plugin_path() -> str | None:
-    try:
-        spec = importlib.util.find_spec("eglRenderer")
-    except (ImportError, ValueError):
-        return None
-    return spec.origin if spec is not None and spec.origin else None
-
-
-def renderer_state(world: "World") -> RendererState | None:
-    """The World's renderer decision, or None if no camera / prepare_renderer has decided it yet."""
-    return getattr(world, "renderer_state", None)
-
-
-def _is_connected(world: "World") -> bool:
-    try:
-        return getattr(world.pb, "_client", 0) >= 0 and bool(world.pb.isConnected())
-    except Exception:
-        return False
-
-
-def _live_egl_world(exclude: "World") -> "World | None":
-    for other in list(_EGL_WORLDS):
-        if other is not exclude and _is_connected(other):
-            return other
-    return None
-
-
-def _decide(world: "World", requested: str) -> RendererState:
-    if getattr(world, "gui", False):
-        return RendererState("opengl", reason="GUI client renders with its own OpenGL context")
-    if requested == "tiny":
-        return RendererState("tiny", reason="requested")
-    if os.environ.get("SBGRASP_DISABLE_EGL", "") not in ("", "0"):
-        return RendererState("tiny", reason="SBGRASP_DISABLE_EGL is set")
-    n_bodies = world.pb.getNumBodies()
-    if n_bodies > 0:
-        return RendererState(
-            "tiny",
-            reason=f"the World already holds {n_bodies} bodies and the EGL plugin only renders bodies "
-            "created after it is loaded; create the Camera (or call prepare_renderer(world)) "
-            "before loading bodies",
-        )
-    if _live_egl_world(world) is not None:
-        return RendererState(
-            "tiny",
-            reason="another live World in this process already uses the EGL plugin, whose state is "
-            "process-wide (one EGL World per process; close it first or use one process per World)",
-        )
-    path = _egl_plugin_path()
-    if path is None:
-        return RendererState("tiny", reason="pybullet's eglRenderer plugin module was not found")
-    try:
-        with _quiet_native_output():
-            pid = int(world.pb.loadPlugin(path, "_eglRendererPlugin"))
-    except Exception as exc:  # pybullet.error or a broken plugin
-        return RendererState("tiny", reason=f"loading the eglRenderer plugin raised {exc!r}")
-    if pid < 0:
-        return RendererState("tiny", reason="the eglRenderer plugin failed to load (no EGL / libGL?)")
-    # the plugin's shadow map depends on what was rendered before: frames must not
-    world.pb.configureDebugVisualizer(world.pb.COV_ENABLE_SHADOWS, 0)
-    return RendererState("egl", plugin_id=pid, reason="eglRenderer plugin loaded")
-
-
-def prepare_renderer(world: "World", renderer: str = "auto") -> str:
-    """Decide (once) what ``world`` renders with and return it: "egl", "tiny" or "opengl" (GUI).
-
-    Call it right after creating the World, before loading bodies, to get EGL:
-    "auto" loads the EGL plugin when the World is still empty (and the plugin
-    works), else falls back to TinyRenderer; "egl" raises ``RuntimeError``
-    instead of falling back; "tiny" never loads EGL. A World that already decided
-    keeps its decision ("auto" accepts either; "egl"/"tiny" raise on a mismatch,
-    because PyBullet cannot mix the two in one client). The plugin is loaded at
-    most once per World. ``SBGRASP_DISABLE_EGL=1`` turns EGL off.
-    """
-    if renderer not in RENDERERS:
-        raise ValueError(f"renderer must be one of {RENDERERS}, got {renderer!r}")
-    state = renderer_state(world)
-    if state is None:
-        state = _decide(world, renderer)
-        if renderer == "egl" and state.name == "tiny":
-            raise RuntimeError(f"EGL renderer requested but unavailable: {state.reason}")
-        world.renderer_state = state
-        if state.name == "egl":
-            _EGL_WORLDS.add(world)
-    if state.name == "opengl":  # GUI: both renderers exist
-        return "tiny" if renderer == "tiny" else "opengl"
-    if renderer == "egl" and state.name != "egl":
-        raise RuntimeError(f"EGL renderer requested but this World renders with TinyRenderer: {state.reason}")
-    if renderer == "tiny" and state.name != "tiny":
-        raise RuntimeError(
-            "renderer 'tiny' requested but this World has the EGL plugin loaded, which PyBullet then "
-            "uses for every render; use renderer='auto' or a separate World"
-        )
-    return state.name
-
-
-def ensure_egl(world: "World") -> bool:
-    """``prepare_renderer(world, "auto")`` and report whether the World renders with EGL."""
-    return prepare_renderer(world, "auto") in ("egl", "opengl")
-
-
 # ----------------------------------------------------------------------------- camera
 
 
@@ -594,9 +424,9 @@ class Camera:
     """A fixed (or movable) depth camera in a :class:`~sbgrasp.sim.world.World`.
 
     ``render(rng)`` returns a :class:`CameraFrame`. The renderer is resolved at
-    construction with :func:`prepare_renderer` (``camera.renderer`` is "egl",
+    construction with :func:`~sbgrasp.sim.renderer.prepare_renderer` (``camera.renderer`` is "egl",
     "tiny" or, in a GUI World, "opengl"). To get EGL, create the first Camera of a
-    World (or call :func:`prepare_renderer`) before loading any body.
+    World (or call :func:`~sbgrasp.sim.renderer.prepare_renderer`) before loading any body.
     """
 
     def __init__(self, world: "World", config: CameraConfig | None = None):
@@ -687,7 +517,6 @@ class Camera:
 
 
 __all__ = [
-    "RENDERERS",
     "TINY_PIXEL_OFFSET_PX",
     "CameraIntrinsics",
     "d435_1280x720",
@@ -704,9 +533,5 @@ __all__ = [
     "points_world_to_cam",
     "project_points",
     "CameraFrame",
-    "RendererState",
-    "renderer_state",
-    "prepare_renderer",
-    "ensure_egl",
     "Camera",
 ]

@@ -13,12 +13,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from sbgrasp import paths
-from sbgrasp.assets import diana7
+from sbgrasp.robot import diana7
 from sbgrasp.sim import ik
 from sbgrasp.sim.arm import Arm, ArmConfig
 from sbgrasp.sim.attempt import AttemptConfig
-from sbgrasp.sim.camera import Camera, CameraConfig, prepare_renderer
+from sbgrasp.sim.camera import Camera, CameraConfig
 from sbgrasp.sim.gripper import Gripper, GripperConfig
+from sbgrasp.sim.renderer import prepare_renderer
 from sbgrasp.sim.world import PhysicsConfig, World
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sbgrasp.assets import diana7
+from sbgrasp.robot import diana7
 from sbgrasp.sim.world import World
 
 

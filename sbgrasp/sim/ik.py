@@ -1,6 +1,6 @@
 """Inverse kinematics for the Diana-7: damped least squares with limit clamping and random restarts.
 
-Pure numpy on the MDH model of :mod:`sbgrasp.assets.diana7` (no simulator calls),
+Pure numpy on the MDH model of :mod:`sbgrasp.robot.diana7` (no simulator calls),
 so it is fast, deterministic under a seed and testable on its own. Poses are
 4x4 transforms of the tool frame in the robot base frame (metres, radians).
 """
@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from sbgrasp.assets import diana7
+from sbgrasp.robot import diana7
 
 # home: the tcp pointing straight down above the workspace centre; the first IK seed
 DEFAULT_SEED = np.array([0.0, -0.3138, 0.0, 2.3015, 0.0, -1.1539, 0.0])  # tcp at (0.45, 0, 0.35), approach down

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sbgrasp.assets.catalogue import Catalogue, ObjectInfo, load_catalogue
+from sbgrasp.catalogue import Catalogue, ObjectInfo, load_catalogue
 
 LAYOUTS = ("pile", "packed")
 

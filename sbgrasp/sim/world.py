@@ -7,7 +7,10 @@ settings live in :class:`PhysicsConfig`, which is saved with every result.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,7 +61,7 @@ class World:
         self.sim_time_s = 0.0
         self.steps = 0
         self.step_hooks: list = []  # callables hook(world) run after every step (video recording)
-        self.renderer_state = None  # set once by sbgrasp.sim.camera.prepare_renderer (EGL or TinyRenderer)
+        self.renderer_state = None  # set once by sbgrasp.sim.renderer.prepare_renderer (EGL or TinyRenderer)
         self.apply_physics()
 
     # ------------------------------------------------------------------ setup
@@ -206,6 +209,35 @@ class World:
             self.close()
         except Exception:
             pass
+
+
+@contextlib.contextmanager
+def quiet_native_output(fds: tuple[int, ...] = (1, 2)):
+    """Silence C-level output on ``fds`` (stdout, stderr) inside the block: PyBullet's connect
+    banner, the EGL plugin's; best effort."""
+    saved = []
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+    except OSError:
+        yield
+        return
+    try:
+        if 1 in fds:
+            sys.stdout.flush()
+        for fd in fds:
+            try:
+                saved.append((fd, os.dup(fd)))
+                os.dup2(devnull, fd)
+            except OSError:
+                pass
+        yield
+    finally:
+        for fd, copy in saved:
+            try:
+                os.dup2(copy, fd)
+            finally:
+                os.close(copy)
+        os.close(devnull)
 
 
 def pose_matrix(position, orientation_xyzw, pb=pybullet) -> np.ndarray:

@@ -21,6 +21,7 @@ import json
 import os
 import sys
 
+from sbgrasp.trials.formatting import TEST_LABELS, diff_ci, p_value, pct, short
 from sbgrasp.trials.results import RunData, RunFormatError, json_safe, load_run
 from sbgrasp.trials.stats import mcnemar_exact, mcnemar_exact_ci, paired_bootstrap_ratio
 from sbgrasp.trials.summary import summarize, trial_units
@@ -58,13 +59,8 @@ def dict_differences(a: dict | None, b: dict | None, prefix: str = "") -> list[t
     return diffs
 
 
-def _short(v, n: int = 40) -> str:
-    s = json.dumps(v) if not isinstance(v, str) else v
-    return s if len(s) <= n else s[: n - 3] + "..."
-
-
 def _fmt_diffs(diffs) -> str:
-    shown = [f"{k} ({_short(va)} vs {_short(vb)})" for k, va, vb in diffs[:_MAX_LISTED]]
+    shown = [f"{k} ({short(va, 40)} vs {short(vb, 40)})" for k, va, vb in diffs[:_MAX_LISTED]]
     more = f", and {len(diffs) - _MAX_LISTED} more" if len(diffs) > _MAX_LISTED else ""
     return ", ".join(shown) + more
 
@@ -217,29 +213,11 @@ def compare_runs(dir_a: str | os.PathLike, dir_b: str | os.PathLike, *, quiet: b
 
 
 def _pct(x) -> str:
-    return "-" if x is None else f"{100 * x:.1f}%"
+    return pct(x, unit="%")
 
 
 def _ci(ci) -> str:
     return "" if not ci or ci[0] is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
-
-
-def _diff_ci(diff, ci) -> str:
-    if diff is None:
-        return "-"
-    s = f"{100 * diff:+.1f} pp"
-    if ci and ci[0] is not None and ci[1] is not None:
-        s += f" [{100 * ci[0]:+.1f}, {100 * ci[1]:+.1f}]"
-    return s
-
-
-def _p(p) -> str:
-    if p is None:
-        return "-"
-    return f"{p:.4f}" if p > 1e-4 else "<=0.0001"
-
-
-_TEST_LABELS = {"sr": "SR (pooled)", "first_attempt_sr": "SR first attempt", "scr": "SCR"}
 
 
 def format_comparison(result: dict) -> str:
@@ -277,8 +255,8 @@ def format_comparison(result: dict) -> str:
         t = result.get("tests", {}).get(key)
         if not t:
             continue
-        rows2.append((_TEST_LABELS[key], _pct(t["a"]), _pct(t["b"]), _diff_ci(t["diff"], t["ci95"]),
-                      _p(t["p"]), t["test"]))
+        rows2.append((TEST_LABELS[key], _pct(t["a"]), _pct(t["b"]), diff_ci(t["diff"], t["ci95"]),
+                      p_value(t["p"]), t["test"]))
         if key == "first_attempt_sr":
             rows2.append(("  discordant", f"A only {t['a_only_success']}", f"B only {t['b_only_success']}",
                           f"both ok {t['both_success']}, both fail {t['both_fail']}", "", ""))

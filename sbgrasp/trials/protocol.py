@@ -1,6 +1,7 @@
 """Trial protocols: which scenes, which seeds, which settings — the same for every detector.
 
-A protocol is a JSON file (see ``benchmarks/protocols/``). The seed of trial i
+A protocol is a JSON file (the shipped ones: ``benchmarks/protocols/``, in a wheel
+``sbgrasp/_data/protocols``; :func:`builtin_protocol`). The seed of trial i
 derives from the protocol seed and i alone (:func:`trial_seed`), so every
 detector sees identical scenes, whatever the worker count or backend.
 """
@@ -341,18 +342,31 @@ def trial_list(protocol: Protocol, catalogue, limit: int | None = None) -> list[
 
 
 def builtin_protocol_dir() -> Path:
-    """``benchmarks/protocols`` of the repository sbgrasp is installed from (editable install)."""
-    return Path(__file__).resolve().parents[2] / "benchmarks" / "protocols"
+    """The shipped protocols: ``benchmarks/protocols`` of a clone, ``sbgrasp/_data/protocols`` of a
+    wheel (:func:`sbgrasp.paths.protocols_dir`)."""
+    from sbgrasp.paths import protocols_dir
+
+    return protocols_dir()
+
+
+def builtin_protocol(name: str) -> Protocol:
+    """The shipped protocol ``name`` (``isolated``, ``clutter_30``, ...); a missing one is a
+    :class:`ProtocolError`, never a silent default."""
+    folder = builtin_protocol_dir()
+    path = folder / f"{name}.json"
+    if not path.is_file():
+        known = sorted(p.stem for p in folder.glob("*.json")) if folder.is_dir() else []
+        raise ProtocolError(f"no shipped protocol {name!r} in {folder} "
+                            f"({'known: ' + ', '.join(known) if known else 'the folder is missing or empty'}); "
+                            "pass a protocol file")
+    return Protocol.load(path)
 
 
 def resolve_protocol(kind: str, path: str | Path | None = None) -> Protocol:
-    """The protocol at ``path``, or the built-in one for ``kind`` (benchmarks/protocols/<kind>.json)."""
-    if path is not None:
-        proto = Protocol.load(path)
-        if proto.kind != kind:
-            raise ProtocolError(f"protocol {path} is of kind {proto.kind!r}, not {kind!r}")
-        return proto
-    candidate = builtin_protocol_dir() / f"{kind}.json"
-    if candidate.is_file():
-        return Protocol.load(candidate)
-    return Protocol(name=kind, kind=kind)
+    """The protocol at ``path``, or the shipped one for ``kind`` (:func:`builtin_protocol`)."""
+    if kind not in KINDS:
+        raise ProtocolError(f"protocol kind must be one of {KINDS}, got {kind!r}")
+    proto = Protocol.load(path) if path is not None else builtin_protocol(kind)
+    if proto.kind != kind:
+        raise ProtocolError(f"protocol {path or proto.name} is of kind {proto.kind!r}, not {kind!r}")
+    return proto

@@ -12,10 +12,10 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 import os
 from pathlib import Path
 
+from sbgrasp.trials.formatting import TEST_LABELS, diff_ci, p_value, pct, short
 from sbgrasp.trials.results import atomic_write_text, load_run
 from sbgrasp.trials.summary import write_summary
 
@@ -37,10 +37,6 @@ _CLASS_COLOURS = {"GSS": "#1565c0", "GDS": "#00897b", "large": "#8d6e63"}
 # --------------------------------------------------------------------------- formatting helpers
 
 
-def _pct(x) -> str:
-    return "-" if x is None else f"{100 * x:.1f} %"
-
-
 def _ci(ci) -> str:
     if not ci or ci[0] is None or ci[1] is None:
         return "-"
@@ -49,11 +45,6 @@ def _ci(ci) -> str:
 
 def _sec(x) -> str:
     return "-" if x is None else f"{x:.3f}"
-
-
-def _short(v, n: int = 60) -> str:
-    s = v if isinstance(v, str) else json.dumps(v, default=str)
-    return s if len(s) <= n else s[: n - 3] + "..."
 
 
 def _find_setting(d, names: tuple, within: str | None = None):
@@ -90,7 +81,7 @@ def _fmt_dt(dt) -> str:
     try:
         dt = float(dt)
     except (TypeError, ValueError):
-        return _short(dt)
+        return short(dt)
     if dt <= 0:
         return f"{dt} s"
     hz = 1.0 / dt
@@ -109,18 +100,18 @@ def config_highlights(config: dict) -> list[tuple[str, str]]:
         out.append(("physics dt", _fmt_dt(dt)))
     it = _find_setting(env, ("solver_iterations", "num_solver_iterations", "numSolverIterations"), "physics")
     if it is not None:
-        out.append(("solver iterations", _short(it)))
+        out.append(("solver iterations", short(it)))
     force = _find_setting(env, ("grip_force_n", "grip_force", "force_n"), "gripper")
     if force is not None:
-        out.append(("grip force", f"{force} N" if isinstance(force, (int, float)) else _short(force)))
+        out.append(("grip force", f"{force} N" if isinstance(force, (int, float)) else short(force)))
     noise = _find_setting(env, ("noise", "noise_model", "depth_noise"), "camera")
     if noise is not None:
-        out.append(("camera noise", _short(noise)))
+        out.append(("camera noise", short(noise)))
     # the renderer that actually rendered (the runner records it at env["renderer"]), else the request
     renderer = env.get("renderer") if isinstance(env, dict) and isinstance(env.get("renderer"), str) \
         else _find_setting(env, ("renderer",), "camera")
     if renderer is not None:
-        out.append(("renderer", _short(renderer)))
+        out.append(("renderer", short(renderer)))
     return out
 
 
@@ -351,24 +342,24 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
         header.append("**Settings:** " + ", ".join(f"{k} {v}" for k, v in hl))
     other = {k: v for k, v in proto.items() if k not in ("name", "kind", "seed")}
     if other:
-        header.append("**Protocol settings:** " + ", ".join(f"{k}={_short(v, 40)}" for k, v in sorted(other.items())))
+        header.append("**Protocol settings:** " + ", ".join(f"{k}={short(v, 40)}" for k, v in sorted(other.items())))
     blocks.append(("list", header))
 
     blocks.append(("h2", "Headline"))
-    rows = [["SR (successes / attempts)", _pct(summary.get("sr")), _ci(summary.get("sr_ci95")) + " Wilson",
+    rows = [["SR (successes / attempts)", pct(summary.get("sr")), _ci(summary.get("sr_ci95")) + " Wilson",
              f"{summary.get('successes')}/{summary.get('attempts')}"]]
     if kind == "isolated":
-        rows.append(["SR, first attempt per trial", _pct(summary.get("first_attempt_sr")),
+        rows.append(["SR, first attempt per trial", pct(summary.get("first_attempt_sr")),
                      _ci(summary.get("first_attempt_sr_ci95")) + " Wilson",
                      f"{summary.get('first_attempt_successes')}/{summary.get('trials')}"])
     if kind == "clutter":
-        rows.append(["SR, scene bootstrap CI", _pct(summary.get("sr")),
+        rows.append(["SR, scene bootstrap CI", pct(summary.get("sr")),
                      _ci(summary.get("sr_ci95_scene_bootstrap")) + " bootstrap", "over scenes"])
-        rows.append(["SCR (removed / placed)", _pct(summary.get("scr")), _ci(summary.get("scr_ci95")) + " Wilson",
+        rows.append(["SCR (removed / placed)", pct(summary.get("scr")), _ci(summary.get("scr_ci95")) + " Wilson",
                      f"{summary.get('objects_removed')}/{summary.get('objects_placed')}"])
-        rows.append(["SCR, scene bootstrap CI", _pct(summary.get("scr")),
+        rows.append(["SCR, scene bootstrap CI", pct(summary.get("scr")),
                      _ci(summary.get("scr_ci95_scene_bootstrap")) + " bootstrap", "over scenes"])
-        rows.append(["SCR, mean over scenes", _pct(summary.get("scr_scene_mean")), "-", ""])
+        rows.append(["SCR, mean over scenes", pct(summary.get("scr_scene_mean")), "-", ""])
         rows.append(["scenes cleared", str(summary.get("scenes_cleared")), "-", f"of {summary.get('trials')}"])
     rows.append(["trials (done)", str(summary.get("trials")), "-", ""])
     rows.append(["trials errored (excluded)", str(summary.get("trials_errored")), "-",
@@ -387,7 +378,7 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
     n = summary.get("attempts") or 0
     per_out = summary.get("per_outcome") or {}
     blocks.append(("table", ["outcome", "attempts", "share"],
-                   [[o, str(c), _pct(c / n) if n else "-"] for o, c in per_out.items()]))
+                   [[o, str(c), pct(c / n) if n else "-"] for o, c in per_out.items()]))
     if "outcomes" in plots:
         blocks.append(("img", "outcomes", plots["outcomes"]))
 
@@ -406,7 +397,7 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
     if dist.get("attempts_measured"):
         blocks.append(("h2", "Disturbance"))
         blocks.append(("p", f"{dist['attempts_moving_others']} of {dist['attempts_measured']} attempts "
-                            f"({_pct(dist['moving_others_rate'])}) moved another object by more than "
+                            f"({pct(dist['moving_others_rate'])}) moved another object by more than "
                             f"{dist['moved_threshold_m'] * 100:.0f} cm ({dist['objects_moved']} object moves); "
                             f"mean largest displacement {dist['mean_max_disturbance_m'] * 1000:.1f} mm; "
                             f"{dist['objects_fallen']} object(s) left the table."))
@@ -425,7 +416,7 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
     per_cls = summary.get("per_scale_class") or {}
     if per_cls:
         blocks.append(("table", ["class", "attempts", "successes", "SR", "95 % CI"],
-                       [[c, str(b["attempts"]), str(b["successes"]), _pct(b["sr"]), _ci(b["sr_ci95"])]
+                       [[c, str(b["attempts"]), str(b["successes"]), pct(b["sr"]), _ci(b["sr_ci95"])]
                         for c, b in per_cls.items()]))
         if "scale_classes" in plots:
             blocks.append(("img", "scale classes", plots["scale_classes"]))
@@ -436,7 +427,7 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
     objs = _sorted_objects(summary)
     if objs:
         blocks.append(("table", ["object", "class", "attempts", "successes", "SR", "95 % CI"],
-                       [[name, b.get("scale_class") or "-", str(b["attempts"]), str(b["successes"]), _pct(b["sr"]),
+                       [[name, b.get("scale_class") or "-", str(b["attempts"]), str(b["successes"]), pct(b["sr"]),
                          _ci(b["sr_ci95"])] for name, b in objs]))
         if summary.get("attempts_without_target"):
             blocks.append(("p", f"{summary['attempts_without_target']} attempt(s) had no target object "
@@ -449,14 +440,14 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
     if summary.get("per_pose"):
         blocks.append(("h2", "Resting poses"))
         blocks.append(("table", ["pose", "trials", "attempts", "successes", "SR"],
-                       [[p, str(d["trials"]), str(d["attempts"]), str(d["successes"]), _pct(d["sr"])]
+                       [[p, str(d["trials"]), str(d["attempts"]), str(d["successes"]), pct(d["sr"])]
                         for p, d in summary["per_pose"].items()]))
 
     blocks.append(("h2", "Timing"))
     timing = summary.get("timing") or {}
     mean = timing.get("mean_s") or {}
     share = timing.get("share") or {}
-    trows = [[p, _sec(mean.get(p)), _pct(share.get(p))] for p in mean if mean.get(p)]
+    trows = [[p, _sec(mean.get(p)), pct(share.get(p))] for p in mean if mean.get(p)]
     if trows:
         trows.append(["total per attempt", _sec(timing.get("mean_attempt_s")), "100 %"])
         blocks.append(("table", ["phase", "mean s / attempt", "share"], trows))
@@ -479,13 +470,13 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
     if summary.get("errors"):
         blocks.append(("h2", "Errored trials"))
         blocks.append(("table", ["trial", "seed", "error"],
-                       [[str(e["trial"]), str(e["seed"]), _short(e.get("error") or "-", 160)] for e in summary["errors"]]))
+                       [[str(e["trial"]), str(e["seed"]), short(e.get("error") or "-", 160)] for e in summary["errors"]]))
         if summary.get("trials_errored", 0) > len(summary["errors"]):
             blocks.append(("p", f"... and {summary['trials_errored'] - len(summary['errors'])} more."))
 
     if load_warnings:
         blocks.append(("h2", "Results-file warnings"))
-        blocks.append(("list", [_short(w, 200) for w in load_warnings[:20]]))
+        blocks.append(("list", [short(w, 200) for w in load_warnings[:20]]))
 
     blocks.append(("h2", "Videos"))
     if videos:
@@ -525,8 +516,6 @@ def write_report(run_dir: str | os.PathLike) -> tuple[Path, Path]:
 
 
 def comparison_blocks(result: dict) -> list:
-    from sbgrasp.trials.compare import _TEST_LABELS, _diff_ci, _p
-
     a, b = result["a"], result["b"]
     blocks: list = [("h1", f"Comparison: {a.get('detector')} (A) vs {b.get('detector')} (B)")]
     blocks.append(("table", ["", "A", "B"], [
@@ -544,18 +533,18 @@ def comparison_blocks(result: dict) -> list:
     blocks.append(("h2", "Run figures"))
     rows = [["trials (errored)", f"{a.get('trials')} ({a.get('trials_errored')})",
              f"{b.get('trials')} ({b.get('trials_errored')})"],
-            ["SR", f"{_pct(a.get('sr'))} {_ci(a.get('sr_ci95'))} ({a.get('successes')}/{a.get('attempts')})",
-             f"{_pct(b.get('sr'))} {_ci(b.get('sr_ci95'))} ({b.get('successes')}/{b.get('attempts')})"]]
+            ["SR", f"{pct(a.get('sr'))} {_ci(a.get('sr_ci95'))} ({a.get('successes')}/{a.get('attempts')})",
+             f"{pct(b.get('sr'))} {_ci(b.get('sr_ci95'))} ({b.get('successes')}/{b.get('attempts')})"]]
     if "first_attempt_sr" in a or "first_attempt_sr" in b:
-        rows.append(["SR first attempt", f"{_pct(a.get('first_attempt_sr'))} {_ci(a.get('first_attempt_sr_ci95'))}",
-                     f"{_pct(b.get('first_attempt_sr'))} {_ci(b.get('first_attempt_sr_ci95'))}"])
+        rows.append(["SR first attempt", f"{pct(a.get('first_attempt_sr'))} {_ci(a.get('first_attempt_sr_ci95'))}",
+                     f"{pct(b.get('first_attempt_sr'))} {_ci(b.get('first_attempt_sr_ci95'))}"])
     if "scr" in a or "scr" in b:
-        rows.append(["SCR", f"{_pct(a.get('scr'))} {_ci(a.get('scr_ci95'))} ({a.get('objects_removed')}/{a.get('objects_placed')})",
-                     f"{_pct(b.get('scr'))} {_ci(b.get('scr_ci95'))} ({b.get('objects_removed')}/{b.get('objects_placed')})"])
+        rows.append(["SCR", f"{pct(a.get('scr'))} {_ci(a.get('scr_ci95'))} ({a.get('objects_removed')}/{a.get('objects_placed')})",
+                     f"{pct(b.get('scr'))} {_ci(b.get('scr_ci95'))} ({b.get('objects_removed')}/{b.get('objects_placed')})"])
     classes = list(dict.fromkeys(list(a.get("per_scale_class") or {}) + list(b.get("per_scale_class") or {})))
     for c in classes:
         ca, cb = (a.get("per_scale_class") or {}).get(c), (b.get("per_scale_class") or {}).get(c)
-        fmt = lambda x: "-" if not x else f"{_pct(x['sr'])} {_ci(x['sr_ci95'])} ({x['successes']}/{x['attempts']})"  # noqa: E731
+        fmt = lambda x: "-" if not x else f"{pct(x['sr'])} {_ci(x['sr_ci95'])} ({x['successes']}/{x['attempts']})"  # noqa: E731
         rows.append([f"SR {c}", fmt(ca), fmt(cb)])
     blocks.append(("table", ["metric (95 % Wilson)", "A", "B"], rows))
 
@@ -564,8 +553,8 @@ def comparison_blocks(result: dict) -> list:
     for key in ("first_attempt_sr", "sr", "scr"):
         t = (result.get("tests") or {}).get(key)
         if t:
-            trows.append([_TEST_LABELS[key], _pct(t["a"]), _pct(t["b"]), _diff_ci(t["diff"], t["ci95"]),
-                          _p(t["p"]), t["test"]])
+            trows.append([TEST_LABELS[key], pct(t["a"]), pct(t["b"]), diff_ci(t["diff"], t["ci95"]),
+                          p_value(t["p"]), t["test"]])
     if trows:
         blocks.append(("table", ["metric", "A", "B", "B - A [95 % CI]", "p", "test"], trows))
         fa = (result.get("tests") or {}).get("first_attempt_sr")

@@ -1,0 +1,156 @@
+"""The package's layering: no import cycle, between sub-packages or between modules, and no
+import that the table below does not allow.
+
+Every ``import`` / ``from ... import`` of every module is read with :mod:`ast`, at any depth
+(module level, inside functions, under ``if TYPE_CHECKING:``), relative imports resolved, and
+so are dynamic imports (a string constant naming a module: ``importlib.import_module`` targets,
+the CLI's command modules, gymnasium entry points): ``scripts/import_graph.py`` builds the graph
+(run it to see the cycles and where each edge is imported). A sub-package is the second
+component of a module's name (``sbgrasp.sim.camera`` -> ``sim``; top-level modules such as
+``sbgrasp.paths`` are their own; ``sbgrasp`` is the root ``__init__``).
+
+Layers, bottom to top; a sub-package may import only what ``ALLOWED`` lists for it:
+
+======================  ====================================================================
+``_version``, ``paths``  nothing of sbgrasp
+``grasp``               nothing (the GraspNet 17-value grasp array)
+``robot``               paths (the Diana-7 model, numpy)
+``catalogue``           paths (object metadata: what ``sim_assets/objects`` and the user
+                        library hold; below the simulator, which loads objects through it)
+``geometry``            grasp (force closure, box-gripper collision; numpy / open3d)
+``sim``                 robot, catalogue, grasp, paths: everything that talks to PyBullet;
+                        it never imports the asset tools, the envs, the detectors or trials
+``nn``                  grasp, _version (torch networks)
+``detectors``           robot, geometry, grasp, nn, paths, _version (behind ``DetectorInput``:
+                        no simulator, no catalogue)
+``assets``              catalogue, sim, robot, geometry, grasp, paths: the asset tools
+                        (build, import, gallery) sit above the simulator, which checks stable
+                        poses and renders the gallery
+``data``                assets, catalogue, geometry, grasp, sim, paths, _version
+``evaluation``          data, detectors, assets, geometry, grasp, sim
+``envs``                sim, detectors, catalogue, assets, robot, grasp, paths
+``trials``              envs, detectors, sim, catalogue, assets, robot, grasp, paths, _version
+``training``            data, detectors, nn, envs, sbgrasp (registers the envs), grasp, _version
+``bench``               trials, evaluation, data, detectors, envs, sim, assets, catalogue,
+                        sbgrasp, grasp, paths, _version
+``cli``                 the sub-packages' ``commands`` modules (``*/commands.py``), _version
+``sbgrasp`` (root)      envs (registers the gymnasium ids), _version
+======================  ====================================================================
+
+``cli`` is on top, but the ``*/commands.py`` front ends import its error classes and argument
+types today (``cli -> trials.commands -> cli``): those edges, and the other cycles whose fix
+belongs to files owned elsewhere, are listed in ``PENDING`` with the change that removes them.
+The test fails on any cycle or disallowed edge outside ``PENDING``, and on a ``PENDING`` edge
+that no longer exists (delete it from the list).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+_spec = importlib.util.spec_from_file_location("import_graph", REPO / "scripts" / "import_graph.py")
+ig = importlib.util.module_from_spec(_spec)
+sys.modules.setdefault("import_graph", ig)  # dataclasses look their module up there
+_spec.loader.exec_module(ig)
+
+ALLOWED: dict[str, set[str]] = {
+    "_version": set(),
+    "paths": set(),
+    "grasp": set(),
+    "robot": {"paths"},
+    "catalogue": {"paths"},
+    "geometry": {"grasp"},
+    "sim": {"robot", "catalogue", "grasp", "paths"},
+    "nn": {"grasp", "_version"},
+    "detectors": {"robot", "geometry", "grasp", "nn", "paths", "_version"},
+    "assets": {"catalogue", "sim", "robot", "geometry", "grasp", "paths"},
+    "data": {"assets", "catalogue", "geometry", "grasp", "sim", "paths", "_version"},
+    "evaluation": {"data", "detectors", "assets", "geometry", "grasp", "sim"},
+    "envs": {"sim", "detectors", "catalogue", "assets", "robot", "grasp", "paths"},
+    "trials": {"envs", "detectors", "sim", "catalogue", "assets", "robot", "grasp", "paths", "_version"},
+    "training": {"data", "detectors", "nn", "envs", "sbgrasp", "grasp", "_version"},
+    "bench": {"trials", "evaluation", "data", "detectors", "envs", "sim", "assets", "catalogue", "sbgrasp",
+              "grasp", "paths", "_version"},
+    "cli": {"assets", "trials", "data", "evaluation", "training", "bench", "_version"},
+    "sbgrasp": {"envs", "_version"},
+}
+
+#: module edges that close a cycle today, each with the change that removes it (in files this
+#: layering work does not own); (importer, imported) -> the fix
+PENDING: dict[tuple[str, str], str] = {
+    **{(f"sbgrasp.{pkg}.commands", "sbgrasp.cli"):
+       "cli.py: move UserError / UsageError / RunFailedError, EXIT_*, the argument types and check_* "
+       "helpers, needs_subcommand and ArgumentParser into a module below the command front ends "
+       "(e.g. sbgrasp/cli_support.py, re-exported by cli.py); the */commands.py import it from there"
+       for pkg in ("assets", "trials", "data", "evaluation", "training", "bench")},
+    ("sbgrasp.detectors.learned", "sbgrasp.detectors.registry"):
+        "registry.py: _builtin() takes the learned detectors from sbgrasp.detectors.learned.factories() "
+        "instead of the module registering itself; then learned.py drops its register_detector calls",
+    ("sbgrasp.detectors.remote", "sbgrasp.detectors.registry"):
+        "remote.py: serve_spec (the server side: it loads a detector by spec through the registry) moves "
+        "out of the client module that the registry loads for remote: specs, e.g. to "
+        "sbgrasp/detectors/serving.py, which the serve-detector command imports",
+    ("sbgrasp.envs.grasp_env", "sbgrasp.envs.registration"):
+        "envs: the defaults both need (ENV_IDS, DEFAULT_MAX_ATTEMPTS, MAX_EPISODE_STEPS) go to a leaf "
+        "module (e.g. sbgrasp/envs/limits.py) that registration.py and grasp_env.py import",
+}
+
+
+@pytest.fixture(scope="module")
+def sites():
+    return ig.import_sites(REPO / "sbgrasp")
+
+
+def _without_pending(sites):
+    return [s for s in sites if (s.source, s.target) not in PENDING]
+
+
+def test_the_allowed_table_is_acyclic():
+    g = {a: {b: [None] for b in deps} for a, deps in ALLOWED.items()}
+    cycles = ig.strongly_connected(g)
+    assert not cycles, f"ALLOWED itself has cycles: {cycles}"
+
+
+def test_no_module_cycle(sites):
+    report = ig.cycle_report(_without_pending(sites), "module")
+    assert not report, "import cycles between modules:\n" + "\n".join(report)
+
+
+def test_no_subpackage_cycle(sites):
+    report = ig.cycle_report(_without_pending(sites), "package")
+    assert not report, "import cycles between sub-packages:\n" + "\n".join(report)
+
+
+def test_every_import_is_allowed(sites):
+    bad = []
+    for s in _without_pending(sites):
+        a, b = ig.subpackage(s.source), ig.subpackage(s.target)
+        if a == b:
+            continue
+        if a not in ALLOWED:
+            bad.append(f"{a}: a sub-package the table does not know ({s.path}); add it to ALLOWED")
+        elif b not in ALLOWED[a]:
+            bad.append(f"{a} may not import {b}: {s.path}:{s.line} {s.source} imports {s.target}")
+    assert not bad, "imports the layering does not allow:\n" + "\n".join(sorted(set(bad)))
+
+
+def test_pending_edges_still_exist(sites):
+    present = {(s.source, s.target) for s in sites}
+    gone = [edge for edge in PENDING if edge not in present]
+    assert not gone, f"fixed, delete from PENDING in tests/test_layering.py: {gone}"
+
+
+def test_the_graph_reads_function_level_and_dynamic_imports(sites):
+    """The reader sees what the layering depends on: imports inside functions, relative imports,
+    and modules named by strings."""
+    edges = {(s.source, s.target): s for s in sites}
+    cli_edge = edges.get(("sbgrasp.cli", "sbgrasp.trials.commands"))
+    assert cli_edge is not None, "the CLI's COMMAND_MODULES strings are edges"
+    assert any(s.in_function for s in sites) and sum(s.in_function for s in sites) > 100
+    assert ("sbgrasp.cli", "sbgrasp._version") in edges, "from sbgrasp import __version__ resolves to _version"
