@@ -9,8 +9,10 @@ stderr, ``sbgrasp: error: ...``, and no traceback; 1 for a run that failed (ever
 errored, a benchmark regression, a build in which objects failed), also with a one-line
 message; 130 when interrupted. User errors are :class:`UserError` and the ``ValueError`` /
 ``KeyError`` / ``OSError`` families the library raises for bad input (``ProtocolError``,
-``DetectorSpecError``, ``CheckpointError``, ``FileNotFoundError``, ...); a ``RuntimeError``
-is a failed run. Any other exception is a bug and keeps its traceback; so do all of them
+``DetectorSpecError``, ``CheckpointError``, ``FileNotFoundError``, ...; also
+``RemoteDetectorError``, a ``ConnectionError``: a ``remote:HOST:PORT`` detector that cannot be
+reached or refuses the handshake when the command starts); a ``RuntimeError`` is a failed run
+(during ``sbgrasp trials`` a remote detector that fails is a recorded trial error instead). Any other exception is a bug and keeps its traceback; so do all of them
 with ``SBGRASP_TRACEBACK=1`` in the environment.
 """
 
@@ -214,6 +216,8 @@ def _message(exc: BaseException) -> str:
     msg = exc.args[0] if isinstance(exc, KeyError) and len(exc.args) == 1 else exc
     if isinstance(exc, OSError) and not isinstance(msg, str) and exc.strerror and exc.filename:
         msg = f"{exc.strerror}: {exc.filename}"
+    if getattr(exc, "remote_traceback", None) is not None:  # a served detector's error: not its traceback
+        msg = str(msg).split("\n--- server traceback ---", 1)[0]
     text = " ".join(str(msg).split())
     return text or type(exc).__name__
 

@@ -4,6 +4,11 @@ A suite lists quality entries (a protocol run with a detector: SR, and SCR for c
 AP entries (a detector scored with ``eval-ap`` on the test frames of the dataset preset
 ``ap_dataset``, generated once into the cache), and speed probes with their allowed
 slow-down relative to the reference.
+
+An entry's ``detector`` is any spec ``sbgrasp trials --detector`` takes, ``remote:HOST:PORT``
+included (a detector served by ``sbgrasp serve-detector``, which must be running while the
+suite runs); ``detector_kwargs`` then holds the client's options (``timeout_s``,
+``send_privileged``).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ class SuiteError(ValueError):
 class QualityEntry:
     id: str
     protocol: str                 # a protocol name in benchmarks/protocols, or a path
-    detector: str
+    detector: str                 # any --detector spec, remote:HOST:PORT included
     trials: int | None = None     # isolated: first N trials
     scenes: int | None = None     # clutter: number of scenes
     detector_kwargs: dict = field(default_factory=dict)
@@ -30,7 +35,7 @@ class QualityEntry:
 @dataclass(frozen=True)
 class APEntry:
     id: str
-    detector: str                 # a registered name or NAME@WEIGHTS (not privileged)
+    detector: str                 # a registered name, NAME@WEIGHTS or remote:HOST:PORT (not privileged)
     detector_kwargs: dict = field(default_factory=dict)
 
 

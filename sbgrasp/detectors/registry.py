@@ -1,4 +1,5 @@
-"""Detector registry: built-in names, ``module:callable`` user detectors and precomputed ``.npy`` grasps.
+"""Detector registry: built-in names, ``module:callable`` user detectors, precomputed ``.npy`` grasps
+and detectors served over a socket (``remote:HOST:PORT``).
 
 The built-in detectors (``antipodal``, ``oracle``, ``physics-oracle`` and, when the package has
 them, the learned ``baseline`` / ``full`` / ``full+fs`` / ``full+obs``) are always known, whatever
@@ -212,7 +213,8 @@ class CheckedDetector:
 
 
 def load_detector(spec: str, **kwargs) -> CheckedDetector:
-    """A detector from a registered name, ``NAME@WEIGHTS``, ``module:callable`` or ``npy:DIR``.
+    """A detector from a registered name, ``NAME@WEIGHTS``, ``module:callable``, ``npy:DIR`` or
+    ``remote:HOST:PORT``.
 
     ``NAME@WEIGHTS`` loads a learned detector (``baseline``, ``full``, ``full+fs``, ``full+obs``)
     from another checkpoint, e.g. ``full@runs/train/full/final.pt``.
@@ -220,11 +222,27 @@ def load_detector(spec: str, **kwargs) -> CheckedDetector:
     ``module:callable`` names a detector class (built with ``kwargs``), a detector
     object (with ``detect``), or a plain function ``inp -> (N, 17) array``.
 
+    ``remote:HOST:PORT`` is a detector served over a socket (:mod:`sbgrasp.detectors.remote`;
+    ``kwargs`` are the client's options, e.g. ``timeout_s``, ``send_privileged``); it connects and
+    handshakes here, so an absent server raises
+    :class:`~sbgrasp.detectors.remote.RemoteDetectorError` (a ``ConnectionError``).
+
     Raises :class:`DetectorSpecError` (a ValueError) for a spec or keyword arguments it cannot use.
     """
     _builtin()
     if not isinstance(spec, str) or not spec.strip():
         raise DetectorSpecError(f"a detector spec must be a non-empty string, got {spec!r}")
+    if spec.startswith("remote:"):
+        # a detector served over a socket (sbgrasp serve-detector / remote_server.serve); reading
+        # CheckedDetector's ``privileged`` handshakes, so a server that is not there fails here
+        # with a RemoteDetectorError (a ConnectionError) naming host:port
+        from sbgrasp.detectors.remote import load_remote
+
+        try:
+            remote = load_remote(spec, **kwargs)
+        except ValueError as exc:
+            raise DetectorSpecError(str(exc)) from exc
+        return CheckedDetector(remote, spec)
     if "@" in spec and not spec.startswith("npy:"):
         # NAME@WEIGHTS: a learned detector (baseline, full, full+fs, ...) with other weights
         name, _, weights = spec.partition("@")
@@ -290,7 +308,7 @@ def load_detector(spec: str, **kwargs) -> CheckedDetector:
             raise DetectorSpecError(f"{spec!r} is neither a detector nor a callable")
         return CheckedDetector(inst, spec)
     raise DetectorSpecError(f"unknown detector {spec!r}; known: {', '.join(available_detectors())}, "
-                            "or give NAME@WEIGHTS, module:callable or npy:DIR")
+                            "or give NAME@WEIGHTS, module:callable, npy:DIR or remote:HOST:PORT")
 
 
 def _first_sentence(text: str) -> str:

@@ -418,7 +418,7 @@ class RemoteDetector:
         if info["privileged"] and not self.send_privileged:
             raise RemoteProtocolError(
                 f"the detector {info['name']!r} served at {self.address} is privileged (it needs ground truth), "
-                "which this client sends only with send_privileged=True (--detector-arg send_privileged=true)")
+                "which this client sends only with send_privileged=True (sbgrasp trials --send-privileged)")
         if self.server_info is None:
             self.server_info = info
         else:

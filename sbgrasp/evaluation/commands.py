@@ -7,7 +7,7 @@ import json
 
 
 def register(subparsers) -> None:
-    from sbgrasp.cli import positive_int
+    from sbgrasp.cli import positive_float, positive_int
 
     p = subparsers.add_parser(
         "eval-ap",
@@ -24,8 +24,13 @@ def register(subparsers) -> None:
                    "(with --detector: where the detector's files are written; existing ones are kept)")
     p.add_argument("--detector", default=None,
                    help="first run this detector (a registered name such as antipodal, baseline, full, "
-                        "full+fs, full+obs; NAME@WEIGHTS, e.g. full@runs/train/full/final.pt; or "
-                        "module:callable; not a privileged one) on the test frames and write its grasp files")
+                        "full+fs, full+obs; NAME@WEIGHTS, e.g. full@runs/train/full/final.pt; "
+                        "module:callable; or remote:HOST:PORT, a detector served by `sbgrasp serve-detector` "
+                        "(serve a learned one with --detector-arg all_seeds=true, as in-process AP does); "
+                        "not a privileged one) on the test frames and write its grasp files")
+    p.add_argument("--detector-timeout", type=positive_float, metavar="S", default=None,
+                   help="with --detector remote:HOST:PORT: seconds the served detector may take per frame "
+                        "(default 60)")
     p.add_argument("--threads", type=positive_int, default=None, help="torch threads for --detector")
     p.add_argument("--data", required=True, help="dataset folder (sbgrasp data generate --out)")
     p.add_argument("--split", choices=("seen", "similar", "novel"), default=None,
@@ -38,8 +43,11 @@ def register(subparsers) -> None:
 
 
 def _run(args) -> int:
-    from sbgrasp.cli import check_input_dir, check_output_dir, check_output_file
+    from sbgrasp.cli import RunFailedError, UserError, check_input_dir, check_output_dir, check_output_file
     from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate, format_report, save_report
+
+    if args.detector_timeout is not None and not (args.detector or "").startswith("remote:"):
+        raise UserError("--detector-timeout applies to --detector remote:HOST:PORT")
 
     check_input_dir(args.data, "--data", "dataset folder")
     if args.detector:
@@ -55,8 +63,17 @@ def _run(args) -> int:
             import torch
 
             torch.set_num_threads(args.threads)
+        from sbgrasp.detectors.remote import RemoteDetectError, RemoteDetectorError
+
         splits = (args.split,) if args.split else ("seen", "similar", "novel")
-        rec = predict_dataset(load_for_evaluation(args.detector), args.data, args.grasps, splits=splits, progress=True)
+        kwargs = {} if args.detector_timeout is None else {"timeout_s": args.detector_timeout}
+        det = load_for_evaluation(args.detector, **kwargs)  # a remote server that is not there: exit 2 here
+        try:
+            rec = predict_dataset(det, args.data, args.grasps, splits=splits, progress=True)
+        except (RemoteDetectorError, RemoteDetectError) as exc:  # the server failed during the run
+            msg = " ".join(str(exc).split("\n--- server traceback ---", 1)[0].split())
+            raise RunFailedError(f"{msg}; the frames done are kept in {args.grasps}: rerun the same "
+                                 "command to go on") from exc
         spf = rec["seconds_per_frame"]
         print(f"{rec['detector']}: {rec['frames']} frames"
               + (f", {spf:.2f} s per frame" if spf is not None else ""))

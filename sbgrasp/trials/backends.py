@@ -4,6 +4,13 @@ Both backends run :func:`sbgrasp.trials.episode.run_trial` with the same inputs,
 so the figures do not depend on the backend or the worker count. A worker that
 dies (even from a segfault in the physics engine) costs only its trial, which is
 recorded as an error and retried once.
+
+A trial's final failure reaches ``on_error(spec, message, retries, kind)`` with ``kind`` one of
+:data:`ERROR_KINDS`: ``"detector"`` (the detector's ``detect`` raised: an exception of an
+in-process detector, malformed grasps, a remote detector that timed out, dropped the connection
+or is not there), ``"worker"`` (the worker process died) or ``"trial"`` (anything else).
+``should_stop()``, when given, is asked before each trial is handed out: once it is true no
+further trial starts (those in flight finish), and the rest stay unstarted (a resume runs them).
 """
 
 from __future__ import annotations
@@ -13,6 +20,7 @@ import os
 import traceback
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait
+from pathlib import Path
 from typing import Callable
 
 from sbgrasp.trials.protocol import Protocol, TrialSpec
@@ -29,6 +37,86 @@ class Job:
     video_dir: str | None = None
     threads_per_worker: int = 1
     attribute_failures: bool = False
+    save_observations: str | None = None  # write each attempt's observation here (the wire format)
+    privileged: bool = False              # the detector's flag, as the runner found it when it loaded it
+
+
+ERROR_KINDS = ("detector", "worker", "trial")
+_DETECTOR_ERROR_FLAG = "sbgrasp_detector_error"
+
+
+def error_kind(exc: BaseException) -> str:
+    """``"detector"`` for an exception raised by a worker's detector (see :class:`_WorkerDetector`),
+    else ``"trial"``. The flag is an attribute of the exception, so it survives pickling (Ray)."""
+    return "detector" if getattr(exc, _DETECTOR_ERROR_FLAG, False) else "trial"
+
+
+def observation_path(folder, trial: int, attempt: int) -> Path:
+    """Where ``--save-observations`` writes an attempt's observation: ``trial{T:04d}_attempt{A:02d}.npz``
+    (beside ``npy:DIR``'s ``.npy`` names)."""
+    return Path(folder) / f"trial{int(trial):04d}_attempt{int(attempt):02d}.npz"
+
+
+class _WorkerDetector:
+    """A worker's detector, as :func:`sbgrasp.trials.episode.run_trial` sees it.
+
+    Whatever ``detect`` raises is flagged a detector error (:func:`error_kind`). A remote detector
+    whose server does not answer when the worker starts is loaded again at the trial's first
+    attempt, so a server that is down then costs that trial (a recorded detector error), not the
+    worker. With ``job.save_observations`` each attempt's observation is written first (no ground
+    truth). Every other attribute is the loaded detector's.
+    """
+
+    def __init__(self, job: Job):
+        self._job = job
+        self._det = None
+        self._save_dir = job.save_observations
+        try:
+            self._load()
+        except OSError as exc:
+            from sbgrasp.detectors.remote import RemoteDetectorError
+
+            if not (isinstance(exc, RemoteDetectorError) and job.detector.startswith("remote:")):
+                raise
+
+    def _load(self):
+        from sbgrasp.detectors.registry import load_detector
+
+        self._det = load_detector(self._job.detector, **self._job.detector_kwargs)
+        return self._det
+
+    def __getattr__(self, name):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        det = self.__dict__.get("_det")
+        if det is None:
+            if name == "privileged":
+                return bool(self._job.privileged)
+            raise AttributeError(name)
+        return getattr(det, name)
+
+    def detect(self, inp):
+        if self._save_dir:
+            from sbgrasp.detectors.remote import save_observation
+
+            save_observation(observation_path(self._save_dir, inp.trial, inp.attempt), inp)
+        try:
+            det = self._det if self._det is not None else self._load()
+            return det.detect(inp)
+        except Exception as exc:
+            try:
+                setattr(exc, _DETECTOR_ERROR_FLAG, True)
+            except Exception:  # noqa: BLE001 - an exception type that takes no attributes stays a trial error
+                pass
+            raise
+
+    def close(self) -> None:
+        inner = getattr(self._det, "inner", None)
+        if hasattr(inner, "close"):
+            try:
+                inner.close()
+            except Exception:  # noqa: BLE001
+                pass
 
 
 class _TrialWorker:
@@ -36,12 +124,11 @@ class _TrialWorker:
 
     def __init__(self, job: Job):
         os.environ.setdefault("OMP_NUM_THREADS", str(job.threads_per_worker))
-        from sbgrasp.detectors.registry import load_detector
         from sbgrasp.trials.episode import make_env
 
         self.job = job
         self.protocol = Protocol.from_dict(job.protocol)
-        self.detector = load_detector(job.detector, **job.detector_kwargs)
+        self.detector = _WorkerDetector(job)
         self.env = make_env(self.protocol, render=job.video != "none")
         self.attribution = None
         if job.attribute_failures:
@@ -73,6 +160,7 @@ class _TrialWorker:
         return rows, trial
 
     def close(self):
+        self.detector.close()
         self.env.close()
 
 
@@ -91,9 +179,20 @@ def _worker_main(conn, job: Job) -> None:
         try:
             rows, trial = worker.run(spec, on_attempt=lambda row: conn.send(("attempt", spec.index, row)))
             conn.send(("trial", spec.index, trial))
-        except Exception:
-            conn.send(("error", spec.index, traceback.format_exc()))
+        except Exception as exc:
+            conn.send(("error", spec.index, (traceback.format_exc(), error_kind(exc))))
     worker.close()
+
+
+def _error_payload(payload) -> tuple[str, str]:
+    """(message, kind) of an "error" message from a worker."""
+    if isinstance(payload, tuple) and len(payload) == 2:
+        return str(payload[0]), str(payload[1])
+    return str(payload), "trial"
+
+
+def _stopping(should_stop) -> bool:
+    return bool(should_stop is not None and should_stop())
 
 
 class WorkerCrash(RuntimeError):
@@ -107,16 +206,16 @@ class WorkerCrash(RuntimeError):
 
 
 def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
-              max_retries: int = 1) -> None:
+              max_retries: int = 1, should_stop: Callable[[], bool] | None = None) -> None:
     """Run ``specs`` in ``workers`` processes (spawned, so each has its own simulator).
 
     Callbacks run in this process, in arrival order: ``on_attempt(row)``,
-    ``on_trial(row)``, ``on_error(spec, message, retries)`` (the final failure of a trial).
-    Attempt rows of a trial that later fails are discarded by the caller (the
-    trial row is what makes a trial count).
+    ``on_trial(row)``, ``on_error(spec, message, retries, kind)`` (the final failure of a trial;
+    ``kind`` in :data:`ERROR_KINDS`). Attempt rows of a trial that later fails are discarded by
+    the caller (the trial row is what makes a trial count). ``should_stop``: see the module docstring.
     """
     if workers <= 1:
-        _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries)
+        _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries, should_stop)
         return
     ctx = mp.get_context("spawn")
     pending = list(specs)
@@ -133,17 +232,17 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
         procs.append(p)
         return parent
 
-    def fail(spec: TrialSpec, message: str) -> None:
+    def fail(spec: TrialSpec, message: str, kind: str) -> None:
         n = retries.get(spec.index, 0)
         if n < max_retries:
             retries[spec.index] = n + 1
             pending.insert(0, spec)
         else:
-            on_error(spec, message, n)
+            on_error(spec, message, n, kind)
 
     def feed(conn) -> None:
         p, _ = busy[conn]
-        if pending:
+        if pending and not _stopping(should_stop):
             spec = pending.pop(0)
             busy[conn] = (p, spec)
             conn.send(spec.to_dict())
@@ -173,8 +272,8 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
                     p.join(timeout=1)
                     code = p.exitcode
                     if spec is not None:
-                        fail(spec, f"worker process died (exit code {code}) during trial {spec.index}")
-                    if pending:
+                        fail(spec, f"worker process died (exit code {code}) during trial {spec.index}", "worker")
+                    if pending and not _stopping(should_stop):
                         spawn()  # the replacement asks for work when it is ready
                     continue
                 if kind == "fatal":
@@ -188,7 +287,7 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
                     on_trial(payload)
                     feed(conn)
                 elif kind == "error":
-                    fail(spec, payload)
+                    fail(spec, *_error_payload(payload))
                     feed(conn)
     finally:
         for p in procs:
@@ -197,33 +296,35 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
             p.join(timeout=2)
 
 
-def _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries) -> None:
+def _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries, should_stop=None) -> None:
     """One worker: still a separate process per run, so a segfault cannot take the runner down."""
     if os.environ.get("SBGRASP_INLINE") == "1":
         worker = _TrialWorker(job)
         try:
             for spec in specs:
+                if _stopping(should_stop):
+                    break
                 for k in range(max_retries + 1):
                     try:
                         rows, trial = worker.run(spec, on_attempt=on_attempt)
                         trial["retries"] = k
                         on_trial(trial)
                         break
-                    except Exception:
+                    except Exception as exc:
                         if k == max_retries:
-                            on_error(spec, traceback.format_exc(), k)
+                            on_error(spec, traceback.format_exc(), k, error_kind(exc))
         finally:
             worker.close()
         return
     # a single subprocess worker, with the same crash handling as the pool
-    _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries)
+    _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries, should_stop)
 
 
-def _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries) -> None:
+def _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries, should_stop=None) -> None:
     ctx = mp.get_context("spawn")
     pending = list(specs)
     retries: dict[int, int] = {}
-    while pending:
+    while pending and not _stopping(should_stop):
         parent, child = ctx.Pipe()
         p = ctx.Process(target=_worker_main, args=(child, job), daemon=True)
         p.start()
@@ -241,8 +342,10 @@ def _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries) -> Non
                         payload["retries"] = retries.get(index, 0)
                         on_trial(payload)
                     elif kind == "error":
-                        _retry_or_fail(current, payload, retries, pending, on_error, max_retries)
-                    if not pending:
+                        message, ekind = _error_payload(payload)
+                        _retry_or_fail(current, message, retries, pending, on_error, max_retries, ekind)
+                    current = None
+                    if not pending or _stopping(should_stop):
                         parent.send(None)
                         break
                     current = pending.pop(0)
@@ -253,28 +356,31 @@ def _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries) -> Non
             p.join(timeout=1)
             if current is not None:
                 _retry_or_fail(current, f"worker process died (exit code {p.exitcode}) during trial {current.index}",
-                               retries, pending, on_error, max_retries)
+                               retries, pending, on_error, max_retries, "worker")
+            if _stopping(should_stop):
+                break
         finally:
             p.join(timeout=5)
             if p.is_alive():
                 p.terminate()
 
 
-def _retry_or_fail(spec, message, retries, pending, on_error, max_retries) -> None:
+def _retry_or_fail(spec, message, retries, pending, on_error, max_retries, kind: str = "trial") -> None:
     n = retries.get(spec.index, 0)
     if n < max_retries:
         retries[spec.index] = n + 1
         pending.insert(0, spec)
     else:
-        on_error(spec, message, n)
+        on_error(spec, message, n, kind)
 
 
 def run_ray(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
-            address: str | None = None, max_retries: int = 1) -> None:
+            address: str | None = None, max_retries: int = 1, should_stop: Callable[[], bool] | None = None) -> None:
     """Run trials as Ray tasks (a local Ray on loopback, or the cluster at ``address``).
 
     Each task builds a worker for its trial; attempt rows come back with the trial.
-    A task whose process dies is retried once by Ray (``max_retries``).
+    A task whose process dies is retried once by Ray (``max_retries``). Once ``should_stop()``
+    is true the tasks not finished yet are cancelled (their trials stay unstarted).
     """
     try:
         import ray
@@ -311,7 +417,13 @@ def run_ray(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial
                 try:
                     rows, trial = ray.get(ref)
                 except Exception as exc:  # task error or a worker that died past its retries
-                    on_error(spec, f"{type(exc).__name__}: {exc}", max_retries)
+                    cause = getattr(exc, "cause", None) or exc  # a RayTaskError carries the task's exception
+                    on_error(spec, f"{type(exc).__name__}: {exc}", max_retries, error_kind(cause))
+                    if _stopping(should_stop):
+                        for r in remaining:
+                            ray.cancel(r)
+                        remaining = []
+                        break
                     continue
                 for row in rows:
                     on_attempt(row)

@@ -1,19 +1,24 @@
-"""``sbgrasp trials``, ``sbgrasp compare`` and ``sbgrasp report``: run protocols and read results."""
+"""``sbgrasp trials``, ``sbgrasp compare``, ``sbgrasp report`` and ``sbgrasp serve-detector``: run
+protocols, read results, and serve a detector over a socket for ``--detector remote:HOST:PORT``."""
 
 from __future__ import annotations
 
 import json
+import sys
 
 
 DETECTOR_HELP = (
     "the detector: a built-in name (antipodal, oracle, physics-oracle), a learned detector with "
     "the shipped weights (baseline, full, full+fs, full+obs), NAME@WEIGHTS (a learned detector with "
     "other weights, e.g. full@runs/train/full/final.pt), module:callable (your class, detector "
-    "object or function), or npy:DIR (precomputed DIR/trial{T:04d}_attempt{A:02d}.npy grasps)")
+    "object or function), npy:DIR (precomputed DIR/trial{T:04d}_attempt{A:02d}.npy grasps), or "
+    "remote:HOST:PORT (a detector served over a socket by `sbgrasp serve-detector` or "
+    "sbgrasp.detectors.remote_server.serve(), e.g. remote:127.0.0.1:5757; in its own environment or "
+    "on another machine)")
 
 
 def register(sub) -> None:
-    from sbgrasp.cli import non_negative_int, positive_int
+    from sbgrasp.cli import non_negative_int, positive_float, positive_int
 
     p = sub.add_parser("trials", help="run the isolated or clutter grasp-trial protocol with a detector",
                        description="Run a trial protocol with a detector into a results directory "
@@ -45,7 +50,50 @@ def register(sub) -> None:
     p.add_argument("--attribute-failures", action="store_true",
                    help="after each failed attempt, search the same scene state with the physics oracle and "
                         "record whether the cell had a succeeding grasp (slow: up to 10 rehearsals per failure)")
+    p.add_argument("--on-detector-error", choices=["continue", "stop"], default="continue",
+                   help="when a trial's detector raises (after the trial's one retry; for a remote detector: "
+                        "timed out, dropped the connection or went away), record the trial as an error and go "
+                        "on (continue, the default) or start no further trial and exit 1 (stop); --resume runs "
+                        "the errored and the unstarted trials")
+    p.add_argument("--keep-errors", action="store_true",
+                   help="with --resume: keep the trials that ended in an error as they are (by default a resume "
+                        "runs them again, and the new row replaces the error row)")
+    p.add_argument("--detector-timeout", type=positive_float, metavar="S",
+                   help="remote:HOST:PORT only: seconds a remote detector may take per attempt (send, detect, "
+                        "reply; default 60); past it the attempt is a detector error")
+    p.add_argument("--send-privileged", action="store_true",
+                   help="remote:HOST:PORT only: send ground truth (object poses, meshes) to a server whose "
+                        "detector declares itself privileged; without it such a server is refused")
+    p.add_argument("--save-observations", metavar="DIR",
+                   help="write each attempt's observation to DIR/trial{T:04d}_attempt{A:02d}.npz (the remote "
+                        "wire format, no ground truth; read with sbgrasp.detectors.remote.load_observation), to "
+                        "develop a detector offline on real trial inputs")
     p.set_defaults(func=run_trials_cmd)
+
+    s = sub.add_parser("serve-detector", help="serve a detector over a socket, for --detector remote:HOST:PORT",
+                       description="Serve a detector the registry knows over a socket (wire format v1, "
+                                   "see sbgrasp.detectors.remote_server) until Ctrl-C. Prints the address it "
+                                   "listens on; run trials with --detector remote:HOST:PORT. Binds to 127.0.0.1 "
+                                   "unless --allow-remote; there is no authentication (prefer an SSH tunnel). "
+                                   "Exit status 0 when stopped; 2 for a bad argument or an address in use.")
+    s.add_argument("spec", help="registered name (antipodal, baseline, ...), NAME@WEIGHTS or module:callable")
+    s.add_argument("--port", type=non_negative_int, default=5757,
+                   help="TCP port (default 5757; 0 = a free port, printed when the server starts)")
+    s.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1; another one needs --allow-remote)")
+    s.add_argument("--allow-remote", action="store_true",
+                   help="allow listening on an address other machines can reach (no authentication, no "
+                        "encryption: trusted networks only)")
+    s.add_argument("--detector-arg", action="append", default=[], metavar="KEY=JSON",
+                   help="keyword argument for the detector (repeatable), value parsed as JSON (else a string), "
+                        "e.g. seed=3 or all_seeds=true")
+    s.add_argument("--max-message-mb", type=positive_float, metavar="MB",
+                   help="the largest message received or sent, in MiB (default 64)")
+    s.add_argument("--concurrent", action="store_true",
+                   help="let detect calls of several clients overlap (default: one at a time)")
+    s.add_argument("--version-label", metavar="TEXT",
+                   help="the detector version the handshake reports and runs record (default: sbgrasp's version)")
+    s.set_defaults(func=run_serve_detector_cmd)
 
     c = sub.add_parser("compare", help="paired comparison of two runs of the same protocol")
     c.add_argument("a", metavar="RUN_A", help="results directory of the first run")
@@ -103,15 +151,32 @@ def _pct(x) -> str:
 
 
 def run_trials_cmd(args) -> int:
-    from sbgrasp.cli import RunFailedError, UserError
+    from sbgrasp.cli import RunFailedError, UserError, check_output_dir
     from sbgrasp.trials.protocol import resolve_protocol
-    from sbgrasp.trials.runner import RunOptions, run_trials
+    from sbgrasp.trials.runner import RunOptions, RunStopped, run_trials
 
     if args.kind == "isolated" and args.scenes is not None:
         raise UserError("--scenes applies to clutter runs; an isolated run takes --trials N")
     if args.address and args.backend != "ray":
         raise UserError("--address is the Ray cluster's address; it needs --backend ray")
     kwargs = _detector_kwargs(args.detector_arg)
+    remote = args.detector.startswith("remote:")
+    for option, given in (("--detector-timeout", args.detector_timeout is not None),
+                          ("--send-privileged", args.send_privileged)):
+        if given and not remote:
+            raise UserError(f"{option} applies to a remote detector (--detector remote:HOST:PORT), "
+                            f"not to {args.detector!r}")
+    for option, key, value in (("--detector-timeout", "timeout_s", args.detector_timeout),
+                               ("--send-privileged", "send_privileged", True if args.send_privileged else None)):
+        if value is None:
+            continue
+        if key in kwargs:
+            raise UserError(f"{option} and --detector-arg {key}=... both set {key}; give one")
+        kwargs[key] = value
+    if args.keep_errors and not args.resume:
+        raise UserError("--keep-errors applies to --resume")
+    if args.save_observations:
+        check_output_dir(args.save_observations, "--save-observations")
     proto = resolve_protocol(args.kind, args.protocol)
     over = {"seed": args.seed, "noise": args.noise, "objects": tuple(args.objects) if args.objects else None}
     if args.kind == "clutter" and args.scenes is not None:
@@ -120,8 +185,16 @@ def run_trials_cmd(args) -> int:
     opts = RunOptions(out_dir=args.out, limit=args.trials, workers=args.workers, backend=args.backend,
                       ray_address=args.address, video=args.video, resume=args.resume,
                       detector_kwargs=kwargs, report=not args.no_report,
-                      attribute_failures=args.attribute_failures)
-    summary = run_trials(proto, args.detector, opts)
+                      attribute_failures=args.attribute_failures,
+                      stop_on_detector_error=args.on_detector_error == "stop", retry_errors=not args.keep_errors,
+                      save_observations=args.save_observations)
+    try:
+        summary = run_trials(proto, args.detector, opts)
+    except RunStopped as exc:
+        raise RunFailedError(f"the run stopped after a detector error in trial {exc.trial} ({exc.reason}); "
+                             f"{exc.unstarted} trial(s) not started; results so far in {args.out}; once the "
+                             "detector works again (its server restarted), rerun the command with --resume "
+                             "to finish the run") from exc
     errored = int(summary.get("trials_errored") or 0)
     if not summary.get("trials") and errored:
         first = (summary.get("errors") or [{}])[0]
@@ -134,10 +207,35 @@ def run_trials_cmd(args) -> int:
     if summary.get("scr") is not None:
         line += f", SCR {_pct(summary['scr'])} ({summary['objects_removed']}/{summary['objects_placed']})"
     if errored:
-        line += f", {errored} trial(s) errored"
+        line += f", {errored} trial(s) errored (--resume runs them again)"
     print(line)
     print(f"results in {args.out} (summary.json, attempts.jsonl"
           + (", report.md, report.html)" if not args.no_report else ")"))
+    return 0
+
+
+def run_serve_detector_cmd(args) -> int:
+    from sbgrasp.cli import UserError
+    from sbgrasp.detectors.remote import DEFAULT_MAX_MESSAGE_BYTES, serve_spec
+
+    if args.spec.startswith("remote:"):
+        raise UserError(f"{args.spec!r} is already a remote detector; serve the detector itself where it runs")
+    if not 0 <= args.port <= 65535:
+        raise UserError(f"--port must be in 0..65535, got {args.port}")
+    kwargs = _detector_kwargs(args.detector_arg)
+    max_bytes = DEFAULT_MAX_MESSAGE_BYTES if args.max_message_mb is None else int(args.max_message_mb * 2 ** 20)
+    server = serve_spec(args.spec, port=args.port, host=args.host, allow_remote=args.allow_remote,
+                        detector_kwargs=kwargs, max_message_bytes=max_bytes, concurrent=args.concurrent,
+                        version=args.version_label, background=True)
+    # stdout: the one line a script waits for (the port, when --port 0 picked one)
+    print(f"listening on {server.address}: run with --detector remote:{server.address}", flush=True)
+    try:
+        while server._thread is not None and server._thread.is_alive():
+            server._thread.join(0.5)
+    except KeyboardInterrupt:
+        print("sbgrasp serve-detector: stopped", file=sys.stderr, flush=True)
+    finally:
+        server.close()
     return 0
 
 

@@ -4,6 +4,14 @@ Every attempt row is appended and flushed the moment it arrives, so a killed run
 loses nothing that was finished; ``resume=True`` skips finished trials and never
 duplicates one. The summary does not depend on the backend or worker count
 (trials are independent and seeded from the protocol alone).
+
+A trial whose detector raises (an in-process exception, malformed grasps, a remote detector
+that timed out, dropped the connection or went away) is retried once, then recorded in
+trials.jsonl with status "error" and ``error_kind: "detector"``; the run goes on, or, with
+``stop_on_detector_error``, hands out no further trial and raises :class:`RunStopped` once the
+trials in flight are done (the others stay unstarted). ``resume=True`` runs the unstarted
+trials and, unless ``retry_errors=False``, the errored ones again: their error rows (and
+attempt rows) are removed first, so each trial has one row and the summary counts it once.
 """
 
 from __future__ import annotations
@@ -17,7 +25,20 @@ from pathlib import Path
 
 from sbgrasp.trials.backends import Job, run_local, run_ray
 from sbgrasp.trials.protocol import Protocol, trial_list
-from sbgrasp.trials.results import ResultsWriter, load_config, prepare_resume
+from sbgrasp.trials.results import ResultsWriter, finished_trials, load_config, prepare_resume
+
+
+class RunStopped(RuntimeError):
+    """The run stopped after a detector error (``stop_on_detector_error``); the results written
+    so far are complete and ``resume=True`` finishes the run. ``summary``: the summary dict;
+    ``trial``: the index of the trial that stopped it; ``unstarted``: trials not run."""
+
+    def __init__(self, message: str, summary: dict, trial: int, unstarted: int, reason: str = ""):
+        super().__init__(message)
+        self.summary = summary
+        self.trial = trial
+        self.unstarted = unstarted
+        self.reason = reason  # the last line of the detector error
 
 
 @dataclass
@@ -35,6 +56,9 @@ class RunOptions:
     progress: bool = True
     report: bool = True
     attribute_failures: bool = False  # after each failed attempt, ask the physics oracle whether the cell could
+    stop_on_detector_error: bool = False  # after a trial's detector error: hand out no further trial
+    retry_errors: bool = True       # a resume runs the trials that ended in an error again
+    save_observations: str | None = None  # write each attempt's observation to DIR/trial{T:04d}_attempt{A:02d}.npz
 
 
 def environment_config(protocol: Protocol) -> dict:
@@ -67,10 +91,17 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     from sbgrasp.detectors.registry import load_detector
 
     det = load_detector(detector, **options.detector_kwargs)  # fail fast on a bad detector spec
+    privileged = bool(getattr(det, "privileged", False))
+    detector_config = {"name": detector, "kwargs": options.detector_kwargs, "privileged": privileged}
+    inner = getattr(det, "inner", det)
+    if hasattr(inner, "config_dict"):  # a remote detector: its address, options and handshake
+        detector_config["remote"] = inner.config_dict()
+    if "remote" in detector_config:  # the workers open their own connections; this one would sit idle
+        inner.close()
+    del det, inner
     config = {
         "protocol": protocol.to_dict(),
-        "detector": {"name": detector, "kwargs": options.detector_kwargs,
-                     "privileged": bool(getattr(det, "privileged", False))},
+        "detector": detector_config,
         "env": environment_config(protocol),
         "trials_requested": len(specs),
         "sbgrasp_version": __version__,
@@ -82,6 +113,8 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
         "video": options.video,
         "attribute_failures": options.attribute_failures,
     }
+    if options.save_observations:
+        config["save_observations"] = str(options.save_observations)
     done: set[int] = set()
     if options.resume and (out / "config.json").exists():
         old = load_config(out)
@@ -89,26 +122,37 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
             old_protocol = Protocol.from_dict(old.get("protocol") or {}).to_dict()
         except Exception:  # noqa: BLE001 - a malformed or foreign config cannot be resumed either
             old_protocol = None
-        if old_protocol != config["protocol"] or old.get("detector", {}).get("name") != detector:
+        old_detector = old.get("detector") if isinstance(old.get("detector"), dict) else {}
+        # a remote detector may come back at another address: the handshake must match (below)
+        moved = (str(old_detector.get("name", "")).startswith("remote:") and detector.startswith("remote:")
+                 and bool(old_detector.get("remote")))
+        if old_protocol != config["protocol"] or (old_detector.get("name") != detector and not moved):
             raise ValueError(f"cannot resume {out}: it holds a run of a different protocol or detector")
         if bool(old.get("attribute_failures", False)) != options.attribute_failures:
             raise ValueError(f"cannot resume {out}: it was run {'with' if old.get('attribute_failures') else 'without'} "
                              "--attribute-failures; resume it the same way")
-        done = prepare_resume(out)
-        if done:
+        _check_same_remote(out, old_detector.get("remote"), detector_config.get("remote"))
+        errored = finished_trials(out) - finished_trials(out, include_errors=False)
+        done = prepare_resume(out, retry_errors=options.retry_errors)
+        retried = sorted(errored - done)
+        if done or retried:
             # the resumed run keeps its config; it records the trial count asked for now (a resume
             # with a larger --trials extends the run) and when it was resumed
             old["trials_requested"] = len(specs)
             old.setdefault("resumes", []).append({
                 "at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                 "trials_requested": len(specs), "trials_finished_before": len(done),
-                "backend": options.backend, "workers": options.workers})
+                "errored_trials_retried": retried, "backend": options.backend, "workers": options.workers})
+            if "remote" in detector_config:  # the handshake of the server this part of the run used
+                old["detector"].setdefault("remote_resumed", []).append(detector_config["remote"])
             config = old
     writer = ResultsWriter(out)
     writer.write_config(config)
     todo = [s for s in specs if s.index not in done]
     job = Job(protocol=protocol.to_dict(), detector=detector, detector_kwargs=options.detector_kwargs,
-              video=options.video, video_dir=str(out / "videos"), attribute_failures=options.attribute_failures)
+              video=options.video, video_dir=str(out / "videos"), attribute_failures=options.attribute_failures,
+              save_observations=str(options.save_observations) if options.save_observations else None,
+              privileged=privileged)
     progress = _Progress(len(specs), len(specs) - len(todo), protocol.kind, enabled=options.progress,
                          finished=finished_counts(out) if done else None)
 
@@ -120,19 +164,34 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
         writer.append_trial(row)
         progress.trial(row)
 
-    def on_error(spec, message: str, retries: int) -> None:
+    stopped: dict = {}
+    ran: set[int] = set()
+
+    def on_trial_seen(row: dict) -> None:
+        ran.add(int(row["trial"]))
+        on_trial(row)
+
+    def on_error(spec, message: str, retries: int, kind: str = "trial") -> None:
+        ran.add(spec.index)
         writer.append_trial({"trial": spec.index, "seed": spec.seed, "kind": spec.kind, "status": "error",
-                             "error": message[-4000:], "retries": retries, "objects": [], "objects_placed": 0,
-                             "removed": [], "objects_removed": 0, "attempts": 0, "successes": 0, "wall_s": 0.0,
-                             "pose_index": spec.pose_index, "object": spec.object_name})
+                             "error": message[-4000:], "error_kind": kind, "retries": retries, "objects": [],
+                             "objects_placed": 0, "removed": [], "objects_removed": 0, "attempts": 0,
+                             "successes": 0, "wall_s": 0.0, "pose_index": spec.pose_index,
+                             "object": spec.object_name})
         progress.error(spec, message)
+        if kind == "detector" and options.stop_on_detector_error and not stopped:
+            stopped.update(trial=spec.index, message=message)
+
+    def should_stop() -> bool:
+        return bool(stopped)
 
     try:
         if todo:
             if options.backend == "ray":
-                run_ray(job, todo, options.workers, on_attempt, on_trial, on_error, address=options.ray_address)
+                run_ray(job, todo, options.workers, on_attempt, on_trial_seen, on_error, address=options.ray_address,
+                        should_stop=should_stop)
             elif options.backend == "local":
-                run_local(job, todo, options.workers, on_attempt, on_trial, on_error)
+                run_local(job, todo, options.workers, on_attempt, on_trial_seen, on_error, should_stop=should_stop)
             else:
                 raise ValueError(f"backend must be 'local' or 'ray', got {options.backend!r}")
     finally:
@@ -141,7 +200,29 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     summary = write_summary(out)
     if options.report:
         write_report(out)
+    if stopped:
+        unstarted = sum(1 for s in todo if s.index not in ran)
+        last = [line.strip() for line in str(stopped["message"]).strip().splitlines() if line.strip()]
+        reason = last[-1] if last else "no message"
+        raise RunStopped(f"the run stopped after a detector error in trial {stopped['trial']} ({reason}); "
+                         f"{unstarted} trial(s) not started; the results so far are in {out}, and a resume "
+                         "finishes the run once the detector works again", summary, stopped["trial"], unstarted,
+                         reason)
     return summary
+
+
+def _check_same_remote(out: Path, old: dict | None, new: dict | None) -> None:
+    """A resumed remote run must talk to the same detector (name, version, privileged) as before."""
+    if not old or not new:
+        return
+    keys = ("name", "version", "privileged")
+    was = {k: (old.get("server") or {}).get(k) for k in keys}
+    now = {k: (new.get("server") or {}).get(k) for k in keys}
+    if was != now:
+        raise ValueError(f"cannot resume {out}: the server at {new.get('spec')} now serves detector "
+                         f"{now['name']!r} version {now['version']!r} (privileged={now['privileged']}), "
+                         f"the run was made with {was['name']!r} version {was['version']!r} "
+                         f"(privileged={was['privileged']})")
 
 
 def _check_options(options: RunOptions) -> None:
