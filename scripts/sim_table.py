@@ -67,7 +67,9 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=None, help="isolated: first N trials only")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args(argv)
-    from sbgrasp.trials.compare import _ci, _p, compare_runs
+    from sbgrasp.trials.compare import compare_runs
+    from sbgrasp.trials.formatting import interval as _ci
+    from sbgrasp.trials.formatting import p_value as _p
 
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)

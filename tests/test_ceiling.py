@@ -247,7 +247,7 @@ def test_physics_oracle_run_records_rehearsals_and_attribution(tmp_path):
 
 def test_summary_counts_attribution_disturbance_and_end_reasons(tmp_path):
     from sbgrasp.trials.report import write_report
-    from sbgrasp.trials.results import write_synthetic_run
+    from synthetic_runs import write_synthetic_run
     from sbgrasp.trials.summary import summarize
 
     run = write_synthetic_run(tmp_path / "run", kind="clutter", n_trials=4, seed=1)

@@ -14,6 +14,11 @@ def pct(x, unit: str = " %") -> str:
     return "-" if x is None else f"{100 * x:.1f}{unit}"
 
 
+def interval(ci) -> str:
+    """A 95 % interval of a rate as `` [a, b]`` in percent (empty when there is none)."""
+    return "" if not ci or ci[0] is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+
 def diff_ci(diff, ci) -> str:
     """A difference of rates in percentage points with its interval: ``+3.1 pp [-2.0, +8.4]``."""
     if diff is None:
