@@ -6,7 +6,7 @@ the detector's own time. Prints mean / median / p95 in ms; asserts nothing (goal
 Observation: a 640 x 360 float32 depth image ray-cast from the default camera (a table and five
 boxes), with the int32 segmentation the trial runner also sends, and optionally rgb. Each server
 runs in its own process, as it would in practice (``python -c`` with
-:func:`sbgrasp.detectors.remote_server.serve` / :func:`sbgrasp.detectors.remote.serve_spec`):
+:func:`sbgrasp.detectors.remote_server.serve` / :func:`sbgrasp.detectors.serving.serve_spec`):
 
 - ``constant``: a detector that returns 50 fixed grasps at once, so the client's time per attempt
   is the overhead: encode + send + receive + decode + validate, on the client's clock;
@@ -59,7 +59,7 @@ serve(lambda obs: rows, port=0, name="constant")
 
 SPEC_SERVER = r"""
 import sys
-from sbgrasp.detectors.remote import serve_spec
+from sbgrasp.detectors.serving import serve_spec
 serve_spec(sys.argv[1], port=0)
 """
 

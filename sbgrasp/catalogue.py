@@ -22,7 +22,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable, Iterator
 
-SCALE_CLASSES = ("GSS", "GDS", "large")
+from sbgrasp.core.scale import SCALE_CLASSES  # noqa: F401  (the one definition; re-exported)
+
 SPLITS = ("seen", "similar", "novel", "user")
 META_FILE = "meta.json"
 MANIFEST_FILE = "manifest.json"

@@ -116,3 +116,17 @@ def test_ap_entries_identical_runs_pass_and_shifted_grasps_fail(tmp_path):
     v = {x.figure: x for x in check_ap(ref, {"ap": {"x": figs["bad"]}}, 0.05)}
     assert figs["bad"]["AP"] < figs["ref"]["AP"]
     assert v["x.AP"].verdict == "FAIL", v["x.AP"]
+
+
+def test_suite_protocols_are_the_shipped_ones_by_name():
+    from types import SimpleNamespace
+
+    from sbgrasp.bench.run import _protocol
+    from sbgrasp.trials.protocol import ProtocolError, builtin_protocol
+
+    entry = SimpleNamespace(protocol="clutter_20", scenes=None)
+    assert _protocol(entry) == builtin_protocol("clutter_20")
+    assert _protocol(SimpleNamespace(protocol="isolated", scenes=3)) == builtin_protocol("isolated").with_overrides(
+        scenes=3)
+    with pytest.raises(ProtocolError, match="no shipped protocol"):  # no silent fallback to a default
+        _protocol(SimpleNamespace(protocol="isolated_nonexistent", scenes=None))

@@ -276,7 +276,7 @@ def test_end_to_end_user_errors(bad, module):
     cases = [
         (["trials", "isolated", "--detector", "oracle", "--trials", "1", "--out", str(bad / "used_run")], "--resume"),
         (["trials", "isolated", "--detector", "oracle", "--trials", "-3", "--out", str(bad / "o")], "--trials"),
-        # raised in a command module (sbgrasp.trials.commands imports sbgrasp.cli's UserError)
+        # raised in a command module (sbgrasp.trials.commands raises sbgrasp.cli_support's UserError)
         (["trials", "isolated", "--detector", "oracle", "--scenes", "3", "--out", str(bad / "o")], "--scenes"),
         (["trials", "isolated", "--detector", "oracle", "--protocol", str(bad / "seed_string.json"),
           "--out", str(bad / "o")], "field 'seed'"),

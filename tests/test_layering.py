@@ -13,9 +13,15 @@ Layers, bottom to top; a sub-package may import only what ``ALLOWED`` lists for 
 
 ======================  ====================================================================
 ``_version``, ``paths``  nothing of sbgrasp
+``core``                nothing of sbgrasp (the shared value types, numpy only: camera
+                        intrinsics with project / deproject, 4x4 transforms, the workspace
+                        box, ``Outcome`` / ``OUTCOMES``, ``SCALE_CLASSES``); every layer
+                        above may import it
+``cli_support``         nothing of sbgrasp (the command line's exit codes, error classes,
+                        argument types and checks, shared by ``cli`` and ``*/commands.py``)
 ``grasp``               nothing (the GraspNet 17-value grasp array)
 ``robot``               paths (the Diana-7 model, numpy)
-``catalogue``           paths (object metadata: what ``sim_assets/objects`` and the user
+``catalogue``           core, paths (object metadata: what ``sim_assets/objects`` and the user
                         library hold; below the simulator, which loads objects through it)
 ``geometry``            grasp (force closure, box-gripper collision; numpy / open3d)
 ``sim``                 robot, catalogue, grasp, paths: everything that talks to PyBullet;
@@ -33,15 +39,20 @@ Layers, bottom to top; a sub-package may import only what ``ALLOWED`` lists for 
 ``training``            data, detectors, nn, envs, sbgrasp (registers the envs), grasp, _version
 ``bench``               trials, evaluation, data, detectors, envs, sim, assets, catalogue,
                         sbgrasp, grasp, paths, _version
-``cli``                 the sub-packages' ``commands`` modules (``*/commands.py``), _version
+``cli``                 the sub-packages' ``commands`` modules (``*/commands.py``),
+                        cli_support, _version
 ``sbgrasp`` (root)      envs (registers the gymnasium ids), _version
 ======================  ====================================================================
 
-``cli`` is on top, but the ``*/commands.py`` front ends import its error classes and argument
-types today (``cli -> trials.commands -> cli``): those edges, and the other cycles whose fix
-belongs to files owned elsewhere, are listed in ``PENDING`` with the change that removes them.
-The test fails on any cycle or disallowed edge outside ``PENDING``, and on a ``PENDING`` edge
-that no longer exists (delete it from the list).
+(``core`` is left out of the rows above it, and so is ``cli_support`` from the rows whose
+``commands`` modules use it: the command front ends of assets, trials, data, evaluation,
+training and bench.)
+
+The command front ends import their error classes and argument types from ``cli_support``,
+below them, not from ``cli`` (which re-exports them). Cycles whose fix belongs to files owned
+elsewhere are listed in ``PENDING`` with the change that removes them (none today). The test
+fails on any cycle or disallowed edge outside ``PENDING``, and on a ``PENDING`` edge that no
+longer exists (delete it from the list).
 """
 
 from __future__ import annotations
@@ -59,47 +70,37 @@ ig = importlib.util.module_from_spec(_spec)
 sys.modules.setdefault("import_graph", ig)  # dataclasses look their module up there
 _spec.loader.exec_module(ig)
 
+_CORE = {"core"}  # the shared value types: every layer above them may use them
+_CLI_SUPPORT = {"cli_support"}  # for the */commands.py front ends
+
 ALLOWED: dict[str, set[str]] = {
     "_version": set(),
     "paths": set(),
+    "core": set(),
+    "cli_support": set(),
     "grasp": set(),
-    "robot": {"paths"},
-    "catalogue": {"paths"},
-    "geometry": {"grasp"},
-    "sim": {"robot", "catalogue", "grasp", "paths"},
-    "nn": {"grasp", "_version"},
-    "detectors": {"robot", "geometry", "grasp", "nn", "paths", "_version"},
-    "assets": {"catalogue", "sim", "robot", "geometry", "grasp", "paths"},
-    "data": {"assets", "catalogue", "geometry", "grasp", "sim", "paths", "_version"},
-    "evaluation": {"data", "detectors", "assets", "geometry", "grasp", "sim"},
-    "envs": {"sim", "detectors", "catalogue", "assets", "robot", "grasp", "paths"},
-    "trials": {"envs", "detectors", "sim", "catalogue", "assets", "robot", "grasp", "paths", "_version"},
-    "training": {"data", "detectors", "nn", "envs", "sbgrasp", "grasp", "_version"},
+    "robot": {"paths"} | _CORE,
+    "catalogue": {"paths"} | _CORE,
+    "geometry": {"grasp"} | _CORE,
+    "sim": {"robot", "catalogue", "grasp", "paths"} | _CORE,
+    "nn": {"grasp", "_version"} | _CORE,
+    "detectors": {"robot", "geometry", "grasp", "nn", "paths", "_version"} | _CORE,
+    "assets": {"catalogue", "sim", "robot", "geometry", "grasp", "paths"} | _CORE | _CLI_SUPPORT,
+    "data": {"assets", "catalogue", "geometry", "grasp", "sim", "paths", "_version"} | _CORE | _CLI_SUPPORT,
+    "evaluation": {"data", "detectors", "assets", "geometry", "grasp", "sim"} | _CORE | _CLI_SUPPORT,
+    "envs": {"sim", "detectors", "catalogue", "assets", "robot", "grasp", "paths"} | _CORE,
+    "trials": {"envs", "detectors", "sim", "catalogue", "assets", "robot", "grasp", "paths", "_version"}
+              | _CORE | _CLI_SUPPORT,
+    "training": {"data", "detectors", "nn", "envs", "sbgrasp", "grasp", "_version"} | _CORE | _CLI_SUPPORT,
     "bench": {"trials", "evaluation", "data", "detectors", "envs", "sim", "assets", "catalogue", "sbgrasp",
-              "grasp", "paths", "_version"},
-    "cli": {"assets", "trials", "data", "evaluation", "training", "bench", "_version"},
+              "grasp", "paths", "_version"} | _CORE | _CLI_SUPPORT,
+    "cli": {"assets", "trials", "data", "evaluation", "training", "bench", "_version"} | _CLI_SUPPORT,
     "sbgrasp": {"envs", "_version"},
 }
 
 #: module edges that close a cycle today, each with the change that removes it (in files this
 #: layering work does not own); (importer, imported) -> the fix
-PENDING: dict[tuple[str, str], str] = {
-    **{(f"sbgrasp.{pkg}.commands", "sbgrasp.cli"):
-       "cli.py: move UserError / UsageError / RunFailedError, EXIT_*, the argument types and check_* "
-       "helpers, needs_subcommand and ArgumentParser into a module below the command front ends "
-       "(e.g. sbgrasp/cli_support.py, re-exported by cli.py); the */commands.py import it from there"
-       for pkg in ("assets", "trials", "data", "evaluation", "training", "bench")},
-    ("sbgrasp.detectors.learned", "sbgrasp.detectors.registry"):
-        "registry.py: _builtin() takes the learned detectors from sbgrasp.detectors.learned.factories() "
-        "instead of the module registering itself; then learned.py drops its register_detector calls",
-    ("sbgrasp.detectors.remote", "sbgrasp.detectors.registry"):
-        "remote.py: serve_spec (the server side: it loads a detector by spec through the registry) moves "
-        "out of the client module that the registry loads for remote: specs, e.g. to "
-        "sbgrasp/detectors/serving.py, which the serve-detector command imports",
-    ("sbgrasp.envs.grasp_env", "sbgrasp.envs.registration"):
-        "envs: the defaults both need (ENV_IDS, DEFAULT_MAX_ATTEMPTS, MAX_EPISODE_STEPS) go to a leaf "
-        "module (e.g. sbgrasp/envs/limits.py) that registration.py and grasp_env.py import",
-}
+PENDING: dict[tuple[str, str], str] = {}
 
 
 @pytest.fixture(scope="module")

@@ -69,6 +69,23 @@ def test_user_registration_before_the_first_lookup_keeps_the_users_factory():
     assert out.returncode == 0, out.stderr[-3000:]
 
 
+@pytest.mark.parametrize("learned_import", ["before", "after"])
+def test_a_user_factory_for_a_learned_name_wins_whatever_was_imported(learned_import):
+    """The registry takes the learned factories from ``learned.factories()``; importing the module
+    registers nothing, so it cannot replace a user's factory registered before the first lookup."""
+    imp = "import sbgrasp.detectors.learned\n"
+    code = ((imp if learned_import == "before" else "")
+            + "from sbgrasp.detectors.registry import register_detector, load_detector, detector_keywords\n"
+            "register_detector('full', lambda **kw: (lambda inp: None), keywords=('x',))\n"
+            + (imp if learned_import == "after" else "")
+            + "assert detector_keywords('full') == ('x',)\n"
+            "assert load_detector('full', x=1).spec == 'full'\n"
+            "assert 'weights' in detector_keywords('baseline') and 'variant' not in detector_keywords('baseline')\n"
+            "print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert out.returncode == 0, out.stderr[-3000:]
+
+
 # ----------------------------------------------------------------------------- spec errors (in-process)
 
 

@@ -32,8 +32,8 @@ from sbgrasp.detectors.remote import (
     load_remote,
     parse_remote_spec,
     save_observation,
-    serve_spec,
 )
+from sbgrasp.detectors.serving import serve_spec
 from sbgrasp.grasp import GraspFormatError, rotation_from_approach
 
 REPO = Path(__file__).resolve().parents[1]

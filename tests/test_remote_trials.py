@@ -27,7 +27,8 @@ import numpy as np
 import pytest
 
 from sbgrasp.cli import main
-from sbgrasp.detectors.remote import load_observation, serve_spec
+from sbgrasp.detectors.remote import load_observation
+from sbgrasp.detectors.serving import serve_spec
 from sbgrasp.trials.protocol import Protocol
 from sbgrasp.trials.results import load_run
 from sbgrasp.trials.runner import RunOptions, RunStopped, run_trials

@@ -15,7 +15,7 @@ from sbgrasp.catalogue import SCALE_CLASSES, SPLITS
 
 
 def register(subparsers) -> argparse.ArgumentParser:
-    from sbgrasp.cli import needs_subcommand, non_negative_float, positive_float, positive_int
+    from sbgrasp.cli_support import needs_subcommand, non_negative_float, positive_float, positive_int
 
     p = subparsers.add_parser("assets", help="object library: build, list, gallery, import",
                               description="The YCB-like object library (shipped) and user imports.")
@@ -71,7 +71,7 @@ def run_build(args) -> int:
     from pathlib import Path
 
     from sbgrasp.assets.build import build_library
-    from sbgrasp.cli import check_output_dir
+    from sbgrasp.cli_support import check_output_dir
 
     if args.out:
         check_output_dir(args.out)
@@ -113,7 +113,7 @@ def run_list(args) -> int:
 
 def run_gallery(args) -> int:
     from sbgrasp.assets.gallery import render_gallery
-    from sbgrasp.cli import UserError, check_output_file
+    from sbgrasp.cli_support import UserError, check_output_file
 
     check_output_file(args.out, "OUT.png")
     objs = _selected(args)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 
 def register(sub) -> None:
-    from sbgrasp.cli import needs_subcommand
+    from sbgrasp.cli_support import needs_subcommand
 
     b = sub.add_parser("bench", help="regression benchmarks: run a suite, check it against the reference")
     bs = b.add_subparsers(dest="bench_command", metavar="SUBCOMMAND")
@@ -32,7 +32,7 @@ def register(sub) -> None:
 
 def _load_suite(name_or_path: str):
     from sbgrasp.bench.suite import SuiteError, load_suite
-    from sbgrasp.cli import UserError
+    from sbgrasp.cli_support import UserError
 
     p = Path(name_or_path)
     if p.is_dir():
@@ -49,7 +49,7 @@ def _load_suite(name_or_path: str):
 def _figures(run_dir: str) -> dict:
     """OUT/figures.json of `bench run`, checked enough for check / update."""
     from sbgrasp.bench.check import load_json
-    from sbgrasp.cli import UserError, check_input_dir
+    from sbgrasp.cli_support import UserError, check_input_dir
 
     check_input_dir(run_dir, "DIR", "folder (the --out of `sbgrasp bench run`)")
     path = Path(run_dir) / "figures.json"
@@ -63,7 +63,7 @@ def _figures(run_dir: str) -> dict:
 
 def run_cmd(args) -> int:
     from sbgrasp.bench.run import run_suite
-    from sbgrasp.cli import check_output_dir
+    from sbgrasp.cli_support import check_output_dir
 
     suite = _load_suite(args.suite)
     check_output_dir(args.out)
@@ -81,7 +81,7 @@ def _reference_path(suite_name: str, given: str | None) -> Path:
 
 def check_cmd(args) -> int:
     from sbgrasp.bench.check import check, format_table, load_json, write_check_report
-    from sbgrasp.cli import UserError
+    from sbgrasp.cli_support import UserError
 
     figures = _figures(args.dir)
     suite = _load_suite(figures["suite"])
@@ -97,7 +97,7 @@ def check_cmd(args) -> int:
 
 
 def update_cmd(args) -> int:
-    from sbgrasp.cli import UserError, check_output_file
+    from sbgrasp.cli_support import UserError, check_output_file
 
     if not args.why.strip():
         raise UserError("--why must say which intended change moved the figures")

@@ -8,7 +8,7 @@ import subprocess
 from pathlib import Path
 
 from sbgrasp.bench.suite import Suite
-from sbgrasp.trials.protocol import Protocol, resolve_protocol
+from sbgrasp.trials.protocol import Protocol, builtin_protocol
 
 
 def git_commit() -> str | None:
@@ -23,10 +23,8 @@ def _protocol(entry) -> Protocol:
     p = Path(entry.protocol)
     if p.suffix == ".json" and p.is_file():
         proto = Protocol.load(p)
-    else:
-        kind = "isolated" if "isolated" in entry.protocol else "clutter"
-        candidate = Path(__file__).resolve().parents[2] / "benchmarks" / "protocols" / f"{entry.protocol}.json"
-        proto = Protocol.load(candidate) if candidate.is_file() else resolve_protocol(kind)
+    else:  # a shipped protocol by name (a clone's benchmarks/protocols, a wheel's copy); unknown: ProtocolError
+        proto = builtin_protocol(entry.protocol)
     if entry.scenes:
         proto = proto.with_overrides(scenes=entry.scenes)
     return proto

@@ -8,7 +8,7 @@ from sbgrasp.data.presets import PRESETS
 
 
 def register(subparsers) -> None:
-    from sbgrasp.cli import needs_subcommand, non_negative_int, positive_int
+    from sbgrasp.cli_support import needs_subcommand, non_negative_int, positive_int
 
     p = subparsers.add_parser("data", help="synthetic GraspNet-style dataset: generate, SBL histogram")
     sub = p.add_subparsers(dest="data_command", metavar="SUBCOMMAND")
@@ -48,7 +48,7 @@ def register(subparsers) -> None:
 
 
 def _generate(args) -> int:
-    from sbgrasp.cli import check_output_dir
+    from sbgrasp.cli_support import check_output_dir
     from sbgrasp.data.generate import generate_dataset
     from sbgrasp.data.presets import preset
 
@@ -69,7 +69,7 @@ def _generate(args) -> int:
 def _histogram(args) -> int:
     from pathlib import Path
 
-    from sbgrasp.cli import check_input_dir, check_output_file
+    from sbgrasp.cli_support import check_input_dir, check_output_file
     from sbgrasp.data.histogram import HISTOGRAM_FILE, compute_histogram, save_histogram
 
     check_input_dir(args.data, "--data", "dataset folder")

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from sbgrasp.core.camera import CameraIntrinsics
+
 MANIFEST = "manifest.json"
 SPLITS_FILE = "splits.json"
 SPLIT_NAMES = ("train", "test_seen", "test_similar", "test_novel")
@@ -73,18 +75,19 @@ class Frame:
     clean_labels: np.ndarray
 
     @property
+    def camera_intrinsics(self) -> CameraIntrinsics:
+        """``intrinsics`` as a :class:`~sbgrasp.core.camera.CameraIntrinsics`."""
+        return CameraIntrinsics.from_vector(self.intrinsics)
+
+    @property
     def K(self) -> np.ndarray:
-        fx, fy, cx, cy = self.intrinsics[:4]
-        return np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        return self.camera_intrinsics.K
 
     def cloud(self, clean: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(points (N, 3) camera frame, instance labels (N,))`` from the valid pixels of the depth."""
         depth = self.depth_clean_m if clean else self.depth_m
-        v, u = np.nonzero(depth > 0)
-        z = depth[v, u].astype(np.float64)
-        fx, fy, cx, cy = self.intrinsics[:4]
-        pts = np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)
-        return pts, self.segmentation[v, u].astype(np.int64)
+        pts, pix = self.camera_intrinsics.deproject(depth)
+        return pts, self.segmentation[pix[:, 1], pix[:, 0]].astype(np.int64)
 
 
 class DatasetDir:

@@ -7,6 +7,10 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from sbgrasp.core.camera import CameraIntrinsics
+from sbgrasp.core.transform import transform_points
+from sbgrasp.core.workspace import DEFAULT_WORKSPACE
+
 
 @dataclass(frozen=True)
 class PrivilegedObject:
@@ -30,7 +34,8 @@ class DetectorInput:
 
     depth_m: HxW float32 depth (m, 0 = hole); intrinsics: 3x3 K; T_world_cam: camera pose
     (OpenCV frame); rgb / segmentation: optional images; workspace_min_m / workspace_max_m:
-    the world-frame box where objects can be (table top at workspace_min_m[2]);
+    the world-frame box where objects can be (table top at workspace_min_m[2]; default the
+    cell's, :data:`sbgrasp.core.workspace.DEFAULT_WORKSPACE`; the trial runner passes the env's);
     privileged: ground-truth objects, filled only for detectors with ``privileged = True``;
     probe: for privileged detectors that also set ``rehearses = True``, a
     :class:`sbgrasp.envs.grasp_env.SceneProbe` whose ``try_action(row)`` executes a camera-frame
@@ -42,8 +47,8 @@ class DetectorInput:
     T_world_cam: np.ndarray
     rgb: np.ndarray | None = None
     segmentation: np.ndarray | None = None
-    workspace_min_m: tuple = (0.25, -0.25, 0.0)
-    workspace_max_m: tuple = (0.75, 0.25, 0.35)
+    workspace_min_m: tuple = DEFAULT_WORKSPACE.min_m
+    workspace_max_m: tuple = DEFAULT_WORKSPACE.max_m
     privileged: list[PrivilegedObject] = field(default_factory=list)
     probe: object | None = None
     trial: int = -1
@@ -56,17 +61,18 @@ class DetectorInput:
                    T_world_cam=np.asarray(obs["cam_pose"], dtype=np.float64), rgb=obs.get("rgb"),
                    segmentation=obs.get("segmentation"), **kwargs)
 
+    @property
+    def camera_intrinsics(self) -> CameraIntrinsics:
+        """The intrinsics as a :class:`~sbgrasp.core.camera.CameraIntrinsics` (``intrinsics`` and the depth's size)."""
+        h, w = np.shape(self.depth_m)[:2]
+        return CameraIntrinsics.from_K(self.intrinsics, width=w, height=h)
+
     def point_cloud(self, frame: str = "camera", stride: int = 1) -> np.ndarray:
-        """Points (N, 3) from the valid depth pixels, in the camera or the world frame."""
-        d = self.depth_m[::stride, ::stride]
-        K = self.intrinsics
-        v, u = np.nonzero(d > 0)
-        z = d[v, u].astype(np.float64)
-        u = u * stride
-        v = v * stride
-        pts = np.stack([(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z], axis=1)
+        """Points (N, 3) from the valid depth pixels (every ``stride``-th row and column), in the
+        camera or the world frame."""
+        pts, _ = self.camera_intrinsics.deproject(self.depth_m, stride=stride)
         if frame == "world":
-            pts = pts @ self.T_world_cam[:3, :3].T + self.T_world_cam[:3, 3]
+            pts = transform_points(self.T_world_cam, pts)
         return pts
 
 

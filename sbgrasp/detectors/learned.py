@@ -48,7 +48,6 @@ from pathlib import Path
 import numpy as np
 
 from sbgrasp.detectors.base import DetectorInput
-from sbgrasp.detectors.registry import register_detector
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 MARGIN_M = 0.02
@@ -279,9 +278,3 @@ def factories() -> dict:
     registry to register (:mod:`sbgrasp.detectors.registry` calls it; this module needs no registry)."""
     return {name: _factory(*_VARIANT_STRATEGY[name]) for name in LEARNED_DETECTORS}
 
-
-# TODO(layering): drop this import and loop once registry._builtin() registers factories() itself
-# (the learned <-> registry cycle; tests/test_layering.py PENDING)
-for _name, _make in factories().items():
-    register_detector(_name, _make)
-del _name, _make

@@ -60,14 +60,13 @@ _BUILTINS_LOADED = False
 
 
 def _builtin() -> None:
-    """Register the built-in detectors once. A flag, not "any factory registered": importing a
-    detector module that registers itself (e.g. sbgrasp.detectors.learned) or a user's
+    """Register the built-in detectors once. A flag, not "any factory registered": a user's
     ``register_detector`` call before the first lookup must not hide the built-in ones; and a
     name the user registered before the built-ins loaded keeps the user's factory."""
     global _BUILTINS_LOADED
     if _BUILTINS_LOADED:
         return
-    _BUILTINS_LOADED = True  # before the imports: sbgrasp.detectors.learned calls back into this module
+    _BUILTINS_LOADED = True
     before = dict(_FACTORIES)
     before_kw = dict(_KEYWORDS)
     try:
@@ -80,17 +79,17 @@ def _builtin() -> None:
         _FACTORIES["physics-oracle"] = PhysicsOracleDetector
         import importlib.util
 
-        # the learned detectors (torch) register themselves when their module is part of the package
+        # the learned detectors, when their module is part of the package (torch loads when one is built)
         if importlib.util.find_spec("sbgrasp.detectors.learned") is not None:
-            learned = importlib.import_module("sbgrasp.detectors.learned")
+            from sbgrasp.detectors import learned
+
             # their factories are ``make(**kw)`` wrappers of LearnedDetector(variant, strategy, ...)
-            cls = getattr(learned, "LearnedDetector", None)
-            params = _named_parameters(cls) if cls is not None else None
-            if params is not None:
-                kw = tuple(n for n in params if n not in ("variant", "strategy"))
-                for name in getattr(learned, "LEARNED_DETECTORS", LEARNED_DETECTORS):
-                    if getattr(_FACTORIES.get(name), "__module__", None) == learned.__name__:
-                        _KEYWORDS.setdefault(name, kw)
+            params = _named_parameters(learned.LearnedDetector)
+            kw = None if params is None else tuple(n for n in params if n not in ("variant", "strategy"))
+            for name, factory in learned.factories().items():
+                _FACTORIES[name] = factory
+                if kw is not None:
+                    _KEYWORDS[name] = kw
     except BaseException:
         _BUILTINS_LOADED = False
         raise

@@ -34,13 +34,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from sbgrasp.envs.registration import DEFAULT_MAX_ATTEMPTS
+from sbgrasp.envs.limits import DEFAULT_MAX_ATTEMPTS
 from sbgrasp.grasp import (DEPTH, GRASP_ARRAY_LEN, GRASP_HEIGHT_M, HEIGHT, MAX_DEPTH_M, MAX_WIDTH_M, OBJECT_ID, ROT,
                            SCORE, TRANS, WIDTH, Grasp, GraspFormatError, as_real_array)
-from sbgrasp.sim.attempt import execute_grasp
+from sbgrasp.envs.grasp_cell import GraspCell
 from sbgrasp.sim.camera import Camera, CameraConfig
-from sbgrasp.sim.cell import Cell, CellConfig
-from sbgrasp.sim.scenes import SceneBuilder, SceneConfig, default_clutter_pool
+from sbgrasp.sim.cell import CellConfig
+from sbgrasp.sim.scenes import SceneConfig, default_clutter_pool
 
 ObsType = dict[str, np.ndarray]
 ActType = np.ndarray  # step() also takes a 17-float GraspNet row or a Grasp
@@ -50,6 +50,9 @@ MAX_TRANSLATION_M = 2.0           # |t| per axis, in the action frame (the actio
 DIRECTION_NORM_RANGE = (1e-6, 1e6)  # norms accepted for the 11-vector's approach / closing vectors
 ROTATION_TOL = 1e-3               # max |R^T R - I| of a given 3x3 rotation (as validate_grasp_array)
 WIDTH_DEPTH_TOL_M = 1e-6          # float32 stores 0.10 as 0.1000000015
+#: the IK stream of ``is_reachable`` (and of the trial runner's reachability filter): seed 0,
+#: apart from the attempts' own streams (see :mod:`sbgrasp.envs.grasp_cell`)
+REACHABILITY_IK_SEED = 0
 INFO_KEYS = ("outcome", "is_success", "lifted_object", "attempts", "successes", "objects_placed",
              "objects_removed", "objects_remaining", "object_ids", "scene_seed", "fallen", "detail",
              "sim_time_s", "disturbance_m", "max_disturbance_m", "renderer")
@@ -181,14 +184,19 @@ def _config(value, cls, what: str):
 
 
 class GraspEnv(gym.Env[ObsType, ActType]):
-    """Shared machinery of :class:`IsolatedGraspEnv` and :class:`ClutterGraspEnv` (see their docstrings)."""
+    """Shared machinery of :class:`IsolatedGraspEnv` and :class:`ClutterGraspEnv` (see their docstrings).
+
+    A thin client of its :class:`~sbgrasp.envs.grasp_cell.GraspCell` (``grasp_cell``), which
+    holds the scene and its counters: ``step`` parses the action, plans it once
+    (``grasp_cell.plan``), executes that plan (``grasp_cell.execute``) and observes.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
     scene_kind = "clutter"
     reset_options: tuple[str, ...] = ()  # the keys ``reset(options=...)`` takes
     budget_is_terminal = False           # True: the last attempt terminates; False: it truncates
     _closed = False
-    _scene = None
+    grasp_cell: GraspCell | None = None
 
     def __init__(
         self,
@@ -252,9 +260,8 @@ class GraspEnv(gym.Env[ObsType, ActType]):
         self.scene_config = SceneConfig(
             kind=self.scene_kind, object_pool=tuple(objects) if objects else None,
             num_objects=tuple(num_objects), layout=layout or "pile")
-        self.cell = Cell(self.cell_config)
+        self.grasp_cell = GraspCell(self.cell_config, catalogue)
         try:
-            self.builder = SceneBuilder(self.cell, catalogue)
             cat = self.builder.catalogue
             if isolated:
                 pool = list(objects or cat.names(scale_class="GSS"))
@@ -272,7 +279,6 @@ class GraspEnv(gym.Env[ObsType, ActType]):
             self.close()
             raise
         self._viewer: Camera | None = None
-        self._rehearsal = None  # sbgrasp.sim.rehearsal.Rehearsal, built on the first probe()
         self._last_grasp_world: Grasp | None = None
         self._episode_over = False
         K = cam.intrinsics
@@ -295,13 +301,55 @@ class GraspEnv(gym.Env[ObsType, ActType]):
         low = np.array([-t, -t, -t] + [-1] * 6 + [0.0, 0.0], dtype=np.float32)
         high = np.array([t, t, t] + [1] * 6 + [MAX_WIDTH_M, MAX_DEPTH_M], dtype=np.float32)
         self.action_space = spaces.Box(low, high, dtype=np.float32)
-        self._seed = 0
-        self._obs_count = 0
-        self.last_attempt = None
-        self.attempts = 0
-        self.successes = 0
-        self.objects_placed = 0
-        self.removed: list[str] = []
+
+    # the scene's state lives in the cell core
+    @property
+    def cell(self):
+        """The simulated cell (:class:`~sbgrasp.sim.cell.Cell`: world, arm, gripper, camera); None after close."""
+        return self.grasp_cell.cell if self.grasp_cell is not None else None
+
+    @property
+    def builder(self):
+        return self.grasp_cell.builder if self.grasp_cell is not None else None
+
+    @property
+    def _scene(self):
+        return self.grasp_cell.scene if self.grasp_cell is not None else None
+
+    @property
+    def _seed(self) -> int:
+        return self.grasp_cell.seed if self.grasp_cell is not None else 0
+
+    @property
+    def attempts(self) -> int:
+        """Attempts executed in this episode."""
+        return self.grasp_cell.attempts if self.grasp_cell is not None else 0
+
+    @property
+    def successes(self) -> int:
+        return self.grasp_cell.successes if self.grasp_cell is not None else 0
+
+    @property
+    def objects_placed(self) -> int:
+        return self.grasp_cell.objects_placed if self.grasp_cell is not None else 0
+
+    @property
+    def removed(self) -> list[str]:
+        """Names of the objects lifted out of the scene, in order."""
+        return self.grasp_cell.removed if self.grasp_cell is not None else []
+
+    @property
+    def last_attempt(self):
+        """The last step's :class:`~sbgrasp.sim.attempt.AttemptResult` (wall-clock timings per phase)."""
+        return self.grasp_cell.last_result if self.grasp_cell is not None else None
+
+    @property
+    def _last_frame(self):
+        return self.grasp_cell.last_frame if self.grasp_cell is not None else None
+
+    @property
+    def _last_frame_T(self):
+        return self._last_frame.T_world_cam
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[ObsType, dict]:
@@ -312,23 +360,16 @@ class GraspEnv(gym.Env[ObsType, ActType]):
         options = self._check_options(options)  # before anything changes: a refused reset keeps the episode
         super().reset(seed=seed)
         scene_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
-        self._seed = scene_seed
         if self.scene_kind == "isolated":
             rng = np.random.default_rng([scene_seed, 1])
             name = options.get("object") or self._isolated_pool[int(rng.integers(len(self._isolated_pool)))]
             pose_index = options.get("pose_index", self.pose_index)
             if pose_index is None:
                 pose_index = int(rng.integers(0, 3))
-            self._scene = self.builder.build_isolated(name, pose_index=pose_index, seed=scene_seed)
+            self.grasp_cell.reset_isolated(name, pose_index, scene_seed)
         else:
-            self._scene = self.builder.build_clutter(scene_seed, self.scene_config)
-        self.objects_placed = len(self._scene.objects)
-        self.attempts = 0
-        self.successes = 0
-        self.removed = []
-        self._obs_count = 0
+            self.grasp_cell.reset_clutter(scene_seed, self.scene_config)
         self._last_grasp_world = None
-        self.last_attempt = None
         self._episode_over = False
         return self._observe(), self._info(outcome=None)
 
@@ -349,7 +390,7 @@ class GraspEnv(gym.Env[ObsType, ActType]):
             if not isinstance(obj, str):
                 raise ValueError(f"options['object'] must be an object name (str), got {obj!r}")
             if obj not in self.builder.catalogue:
-                from sbgrasp.assets.catalogue import UnknownObjectError
+                from sbgrasp.catalogue import UnknownObjectError
 
                 raise ValueError(f"options['object']: {UnknownObjectError(obj, self.builder.catalogue.names())}")
         if "pose_index" in opts:
@@ -366,38 +407,25 @@ class GraspEnv(gym.Env[ObsType, ActType]):
         T_world_cam = self._last_frame_T if self.action_frame == "camera" else np.eye(4)
         grasp_world = grasp.transformed(T_world_cam)
         self._last_grasp_world = grasp_world
-        target = None
-        if grasp.object_id >= 0 and self._scene.by_body(grasp.object_id) is not None:
-            target = grasp.object_id
-        before = {o.body_id: (o.name, self.cell.world.body_pose(o.body_id)[0]) for o in self._scene.objects}
-        result = execute_grasp(self.cell, grasp_world, self._scene.body_ids, target=target,
-                               config=self.cell_config.attempt,
-                               rng=np.random.default_rng([self._seed, 2, self.attempts]))
-        self.attempts += 1
-        self.last_attempt = result  # AttemptResult with wall-clock timings per phase
-        # how far every object the attempt did not lift moved (fallen ones included: measured before pruning)
-        disturbance = [(name, float(np.linalg.norm(self.cell.world.body_pose(b)[0] - p0)))
-                       for b, (name, p0) in before.items() if not (result.success and b == result.lifted_object)]
-        lifted_name = None
-        if result.success:
-            self.successes += 1
-            obj = self._scene.remove(self.cell, result.lifted_object)
-            lifted_name = obj.name if obj else None
-            if lifted_name:
-                self.removed.append(lifted_name)
-        # objects pushed off the table or into the bin by accident leave the scene too
-        fallen = self._prune_fallen()
+        # planned once (IK with the attempt's own stream) and executed as planned
+        plan = self.grasp_cell.plan(grasp_world, self.grasp_cell.scene_target(grasp.object_id))
+        report = self.grasp_cell.execute(plan)
+        terminated, truncated = self.episode_end()
+        self._episode_over = terminated or truncated
+        obs = self._observe()
+        info = self._info(outcome=report.outcome, lifted=report.lifted_name, result=report.result,
+                          fallen=report.fallen, disturbance=report.disturbance)
+        return obs, float(report.result.success), terminated, truncated, info
+
+    def episode_end(self) -> tuple[bool, bool]:
+        """(terminated, truncated) for the scene as it is now and the attempts executed (see the
+        class docstring's "Episode End")."""
+        self._require_scene("episode_end")
         cleared = len(self._scene.objects) == 0
         out_of_attempts = self.attempts >= self.max_attempts
         if self.budget_is_terminal:
-            terminated, truncated = cleared or out_of_attempts, False
-        else:
-            terminated, truncated = cleared, (not cleared) and out_of_attempts
-        self._episode_over = terminated or truncated
-        obs = self._observe()
-        info = self._info(outcome=result.outcome, lifted=lifted_name, result=result, fallen=fallen,
-                          disturbance=disturbance)
-        return obs, float(result.success), terminated, truncated, info
+            return cleared or out_of_attempts, False
+        return cleared, (not cleared) and out_of_attempts
 
     def render(self) -> np.ndarray | None:
         """``render_mode="rgb_array"``: a uint8 (360, 480, 3) third-person colour view; else None."""
@@ -413,16 +441,10 @@ class GraspEnv(gym.Env[ObsType, ActType]):
         if self._closed:
             return
         self._closed = True
-        rehearsal, self._rehearsal = getattr(self, "_rehearsal", None), None
-        cell, self.cell = getattr(self, "cell", None), None
+        core, self.grasp_cell = self.grasp_cell, None
         self._viewer = None
-        self._scene = None
-        try:
-            if rehearsal is not None:
-                rehearsal.close()
-        finally:
-            if cell is not None:
-                cell.close()
+        if core is not None:
+            core.close()
 
     @property
     def closed(self) -> bool:
@@ -445,17 +467,8 @@ class GraspEnv(gym.Env[ObsType, ActType]):
 
     def privileged_objects(self) -> list:
         """Ground truth of the objects on the table (for privileged detectors such as the oracle)."""
-        from sbgrasp.detectors.base import PrivilegedObject
-
         self._require_scene("privileged_objects")
-        out = []
-        for o in self._scene.objects:
-            info = self.builder.catalogue.get(o.name)
-            out.append(PrivilegedObject(name=o.name, body_id=o.body_id,
-                                        T_world_obj=self.cell.world.body_pose_matrix(o.body_id),
-                                        mesh_path=str(info.visual_mesh_path), scale_class=info.scale_class,
-                                        mass_kg=float(info.mass_kg)))
-        return out
+        return self.grasp_cell.privileged_objects()
 
     def to_world(self, action) -> Grasp:
         """The grasp of an action, in the world frame (GraspFormatError as ``step``)."""
@@ -465,65 +478,29 @@ class GraspEnv(gym.Env[ObsType, ActType]):
 
     def is_reachable(self, action) -> bool:
         """Whether the arm has IK solutions for the action's pre-grasp, approach and grasp."""
-        from sbgrasp.sim.attempt import plan_grasp
-
         self._require_scene("is_reachable")
-        path, _ = plan_grasp(self.cell.arm, self.to_world(action), self.cell_config.attempt,
-                             self.cell.arm.joint_positions(), np.random.default_rng(0))
-        return path is not None
+        return self.grasp_cell.plan(self.to_world(action), ik_seed=REACHABILITY_IK_SEED).reachable
 
     def probe(self) -> "SceneProbe":
         """PRIVILEGED: the scene as it is now, mirrored into a second PyBullet client, where grasps
         can be tried without touching this environment (:mod:`sbgrasp.sim.rehearsal`). Valid until
         the next ``probe()``; actions are read in this env's action frame and the last observation's
         camera pose; each try uses the IK random stream the next ``step`` will use."""
-        from sbgrasp.sim.rehearsal import MirroredObject, Rehearsal
-
         self._require_scene("probe")
-        if self._rehearsal is None:
-            self._rehearsal = Rehearsal(self.cell_config)
-        objects = [MirroredObject(o.body_id, str(self.builder.catalogue.get(o.name).urdf_path))
-                   for o in self._scene.objects]
-        mirrored = self._rehearsal.mirror(self.cell, objects, rng_seed=(self._seed, 2, self.attempts))
+        mirrored = self.grasp_cell.probe()
         T = self._last_frame_T if self.action_frame == "camera" else np.eye(4)
         return SceneProbe(mirrored, T, owner=self)
 
-    def nearest_object(self, action, max_distance_m: float = 0.05) -> str | None:
-        """Name of the object whose visible surface is nearest the grasp point (None if none within range)."""
+    def nearest_object(self, action, max_distance_m: float | None = None) -> str | None:
+        """Name of the object whose visible surface is nearest the grasp point (None if none within
+        ``max_distance_m``; default the cell config's ``target_match_distance_m``, 0.05 m)."""
         self._require_scene("nearest_object")
-        g = self.to_world(action)
-        frame = self._last_frame
-        if frame.segmentation is None:
-            return None
-        pts, labels = frame.point_cloud("world", clean=True)
-        best, best_d = None, max_distance_m
-        for o in self._scene.objects:
-            sel = pts[labels == o.body_id]
-            if len(sel) == 0:
-                continue
-            d = float(np.min(np.linalg.norm(sel - g.translation, axis=1)))
-            if d < best_d:
-                best, best_d = o.name, d
-        return best
+        return self.grasp_cell.nearest_object(self.to_world(action).translation, max_distance_m)
 
     def workspace_box(self) -> tuple[tuple, tuple]:
         """(min, max) world-frame corners of the box where scene objects can be (metres)."""
         self._require_open("workspace_box")
-        lo, hi = self.cell.workspace_bounds()
-        z0 = self.cell.config.workspace_centre_m[2]
-        return (float(lo[0]), float(lo[1]), float(z0)), (float(hi[0]), float(hi[1]), float(z0 + 0.35))
-
-    def _prune_fallen(self) -> list[str]:
-        fallen = []
-        lo, hi = self.cell.workspace_bounds()
-        for o in list(self._scene.objects):
-            pos, _ = self.cell.world.body_pose(o.body_id)
-            off_table = pos[2] < self.cell.config.workspace_centre_m[2] - 0.05
-            outside = not (lo[0] - 0.1 <= pos[0] <= hi[0] + 0.1 and lo[1] - 0.1 <= pos[1] <= hi[1] + 0.1)
-            if off_table or outside or self.cell.in_bin(o.body_id):
-                fallen.append(o.name)
-                self._scene.remove(self.cell, o.body_id)
-        return fallen
+        return self.grasp_cell.workspace_box()
 
     def observe(self) -> ObsType:
         """A new observation of the scene as it is (a fresh noise draw), without acting."""
@@ -544,11 +521,10 @@ class GraspEnv(gym.Env[ObsType, ActType]):
 
     def _observe(self) -> ObsType:
         self._require_open("observe")
-        rng = np.random.default_rng([self._seed, 3, self._obs_count])
-        self._obs_count += 1
-        frame = self.cell.camera.render(rng)
-        self._last_frame = frame
-        self._last_frame_T = frame.T_world_cam
+        return self.observation(self.grasp_cell.observe())
+
+    def observation(self, frame) -> ObsType:
+        """The observation dict (this env's keys and dtypes) of a camera frame of its cell."""
         obs = {
             "depth": frame.depth_m.astype(np.float32),
             "intrinsics": frame.intrinsics.K.astype(np.float32),
@@ -611,8 +587,9 @@ class SceneProbe:
     def try_action(self, action):
         """The :class:`~sbgrasp.sim.attempt.AttemptResult` of ``action`` (11-vector, 17-float row or
         Grasp, in the env's action frame), as ``step`` reads it; raises GraspFormatError like step."""
-        if self._owner is not None:
-            self._owner._require_open("probe().try_action")
+        if self._owner is not None and self._owner.closed:
+            raise RuntimeError(f"{type(self._owner).__name__}.probe().try_action() called after close(); "
+                               "make a new environment")
         grasp = grasp_from_action(action)
         target = grasp.object_id if grasp.object_id >= 0 and grasp.object_id in self._mirrored.id_map else None
         return self._mirrored.try_grasp(grasp.transformed(self._T), target=target)

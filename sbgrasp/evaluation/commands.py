@@ -7,7 +7,7 @@ import json
 
 
 def register(subparsers) -> None:
-    from sbgrasp.cli import positive_float, positive_int
+    from sbgrasp.cli_support import positive_float, positive_int
 
     p = subparsers.add_parser(
         "eval-ap",
@@ -43,7 +43,7 @@ def register(subparsers) -> None:
 
 
 def _run(args) -> int:
-    from sbgrasp.cli import RunFailedError, UserError, check_input_dir, check_output_dir, check_output_file
+    from sbgrasp.cli_support import RunFailedError, UserError, check_input_dir, check_output_dir, check_output_file
     from sbgrasp.evaluation.ap import APConfig, ScaleAPConfig, evaluate, format_report, save_report
 
     if args.detector_timeout is not None and not (args.detector or "").startswith("remote:"):

@@ -28,7 +28,7 @@ from sbgrasp.robot import diana7
 from sbgrasp.grasp import Grasp
 from sbgrasp.sim import ik
 
-OUTCOMES = ("success", "no_grasp", "unreachable", "collision", "empty", "slipped", "wrong_object", "physics_error")
+from sbgrasp.core.outcome import OUTCOMES  # noqa: F401  (the one definition; re-exported)
 
 
 @dataclass(frozen=True)
@@ -54,6 +54,18 @@ class AttemptConfig:
     pad_object_force_n: float = 40.0
     lift_check_m: float = 0.05
     runaway_speed_m_s: float = 20.0
+    # settings that were literals in the attempt code (defaults = those values: outcomes unchanged)
+    posture_jump_rad: float = 0.8     # max joint change between approach waypoints before the retry from the
+    #                                   previous waypoint (and its acceptance limit)
+    open_max_time_s: float = 0.3      # longest time the jaws get to open (before the approach, at release)
+    release_settle_s: float = 0.2     # simulated wait over the bin after opening
+    retreat_time_s: float = 0.3       # back-off move to the pre-grasp after a collision during the approach
+    shake_move_time_s: float = 0.2    # duration of each shake move
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "AttemptConfig":
+        """From :meth:`to_dict` output; keys missing in older results files take their defaults."""
+        return cls(**data)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -116,10 +128,10 @@ def plan_grasp(arm, grasp_world: Grasp, config: AttemptConfig, q_start: np.ndarr
                 ok = False
                 break
             q = ik.wrap_to_seed(res.q, seed)
-            if k > 0 and np.max(np.abs(q - seed)) > 0.8:
+            if k > 0 and np.max(np.abs(q - seed)) > config.posture_jump_rad:
                 # the approach line flipped the arm's posture: retry this waypoint from the previous one only
                 res2 = ik.solve_ik(arm.T_base_world @ T, seeds=[seed], config=ik.IKConfig(restarts=0))
-                if not res2.success or np.max(np.abs(res2.q - seed)) > 0.8:
+                if not res2.success or np.max(np.abs(res2.q - seed)) > config.posture_jump_rad:
                     ok = False
                     break
                 q = res2.q
@@ -147,12 +159,26 @@ def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target:
     """
     cfg = config or AttemptConfig()
     rng = rng if rng is not None else np.random.default_rng(0)
+    t0 = time.perf_counter()
+    path, info = plan_grasp(cell.arm, grasp_world, cfg, cell.arm.joint_positions(), rng)
+    return execute_path(cell, grasp_world, path, info, scene_objects, target=target, config=cfg,
+                        decide_only=decide_only, ik_s=time.perf_counter() - t0)
+
+
+def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int], *, target: int | None = None,
+                 config: AttemptConfig | None = None, decide_only: bool = False, ik_s: float = 0.0) -> AttemptResult:
+    """Run one attempt along a planned path (:func:`plan_grasp`'s ``(path, info)``: joint waypoints
+    and ``flipped``, or ``(None, reason)`` for an unreachable grasp, reported as ``unreachable``).
+    ``ik_s``: the wall-clock seconds the planning took (reported as the "ik" phase). Uses no
+    random numbers: the same plan in the same state gives the same attempt."""
+    cfg = config or AttemptConfig()
     world, arm, gripper = cell.world, cell.arm, cell.gripper
     retreat = _no_op if decide_only else _retreat
     release_and_home = _no_op if decide_only else _release_and_home
     lift_empty = _no_op if decide_only else _lift
     pb = world.pb
     timer = _PhaseTimer()
+    timer.timings["ik"] = float(ik_s)
     sim0 = world.sim_time_s
     robot = arm.body_id
     pad_links = set(gripper.pad_links)
@@ -162,9 +188,6 @@ def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target:
         return AttemptResult(outcome=outcome, success=outcome == "success", timings_s=timer.timings,
                              sim_time_s=world.sim_time_s - sim0, **kw)
 
-    q_start = arm.joint_positions()
-    path, info = plan_grasp(arm, grasp_world, cfg, q_start, rng)
-    timer.mark("ik")
     if path is None:
         return result("unreachable", detail=info)
     flipped = bool(info)
@@ -203,7 +226,7 @@ def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target:
         retreat(cell, cfg)
         timer.mark("motion")
         return result("collision", collided_with=collision.get("with"), detail="hit the scene on the way to the pre-grasp", flipped=flipped)
-    gripper.open_to(width_open, max_time_s=0.3)
+    gripper.open_to(width_open, max_time_s=cfg.open_max_time_s)
     seg = cfg.approach_time_s / max(1, len(path) - 1)
     for q in path[1:]:
         completed, _ = arm.move_to(q, duration_s=seg, on_step=check_approach, check_every=5)
@@ -284,14 +307,14 @@ def _shake(cell, cfg: AttemptConfig) -> None:
     for sign in (1, -1):
         q = q0.copy()
         q[6] += sign * cfg.shake_roll_rad
-        arm.move_to(q, duration_s=0.2)
+        arm.move_to(q, duration_s=cfg.shake_move_time_s)
     T = arm.fk_tcp_world(q0)
     for dy in (cfg.shake_amplitude_m, -cfg.shake_amplitude_m, 0.0):
         Tk = T.copy()
         Tk[1, 3] += dy
         res = ik.solve_ik(arm.T_base_world @ Tk, seeds=[q0], config=ik.IKConfig(restarts=0))
         if res.success:
-            arm.move_to(res.q, duration_s=0.2)
+            arm.move_to(res.q, duration_s=cfg.shake_move_time_s)
 
 
 def _release_and_home(cell, cfg: AttemptConfig, over_bin: bool) -> None:
@@ -299,17 +322,17 @@ def _release_and_home(cell, cfg: AttemptConfig, over_bin: bool) -> None:
     arm, gripper = cell.arm, cell.gripper
     if over_bin:
         arm.move_to(cell.q_bin)
-        gripper.open_to(diana7.MAX_OPENING_M, max_time_s=0.3)
-        cell.world.step(cell.world.steps_for(0.2))
+        gripper.open_to(diana7.MAX_OPENING_M, max_time_s=cfg.open_max_time_s)
+        cell.world.step(cell.world.steps_for(cfg.release_settle_s))
     else:
-        gripper.open_to(diana7.MAX_OPENING_M, max_time_s=0.3)
+        gripper.open_to(diana7.MAX_OPENING_M, max_time_s=cfg.open_max_time_s)
     arm.move_to(cell.q_home)
 
 
 def _retreat(cell, cfg: AttemptConfig, back_to: np.ndarray | None = None) -> None:
     arm = cell.arm
     if back_to is not None:
-        arm.move_to(back_to, duration_s=0.3)
+        arm.move_to(back_to, duration_s=cfg.retreat_time_s)
     arm.move_to(cell.q_home)
 
 

@@ -2,16 +2,11 @@
 
 Conventions
 -----------
-* **Camera frame: OpenCV / GraspNet** -- x right, y down, z forward along the
-  optical axis. ``T_world_cam`` (4x4) maps camera-frame points to the world.
-  Depth images hold z in that frame (metres), ``0`` = no measurement.
-* **Pixels**: ``(u, v)`` = (column, row), row 0 at the top. Integer
-  coordinates are pixel *centres*, so pixel ``u`` covers ``[u - 0.5, u + 0.5]``
-  and a camera point projects to ``u = fx x / z + cx``, ``v = fy y / z + cy``
-  (OpenCV, librealsense, GraspNet all use this).
-* **Resizing** an image by ``s`` keeps the image *edges* fixed (pixel edges at
-  -0.5 and W-0.5), so ``f' = s f`` and ``c' = s (c + 0.5) - 0.5``. Halving the
-  GraspNet 1280x720 intrinsics therefore gives cx = 325.41 (not 325.66).
+The camera model (OpenCV / GraspNet camera frame, pixel centres at integer ``(u, v)``, resizing
+with fixed image edges) and its :class:`CameraIntrinsics`, :func:`project_points` and
+:func:`depth_to_points_cam` live in :mod:`sbgrasp.core.camera` (numpy only, shared by every
+layer); this module re-exports them. ``T_world_cam`` (4x4) maps camera-frame points to the
+world. Depth images hold z in the camera frame (metres), ``0`` = no measurement.
 
 Rendering
 ---------
@@ -35,6 +30,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from sbgrasp.core.camera import CameraIntrinsics, d435_1280x720, d435_640x360, depth_to_points_cam, project_points
+from sbgrasp.core.transform import invert_transform, transform_points
+from sbgrasp.core.workspace import WORKSPACE_CENTRE_M
 from sbgrasp.sim import noise as noise_models
 from sbgrasp.sim.renderer import RENDERERS, prepare_renderer
 
@@ -44,101 +42,6 @@ if TYPE_CHECKING:  # pragma: no cover
 #: TinyRenderer shows at pixel (i, j) what lies at continuous (i - 0.5, j + 0.5);
 #: rendering it with (cx, cy) shifted by this offset removes the half-pixel error.
 TINY_PIXEL_OFFSET_PX = (-0.5, +0.5)
-
-# ----------------------------------------------------------------------------- intrinsics
-
-
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics in pixels (see the module docstring for the pixel convention)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-
-    def __post_init__(self):
-        for name in ("width", "height"):
-            value = getattr(self, name)
-            if int(value) != value or value <= 0:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-            object.__setattr__(self, name, int(value))
-        for name in ("fx", "fy", "cx", "cy"):
-            object.__setattr__(self, name, float(getattr(self, name)))
-        if self.fx <= 0 or self.fy <= 0:
-            raise ValueError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
-
-    @property
-    def K(self) -> np.ndarray:
-        """3x3 camera matrix."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-    @property
-    def shape(self) -> tuple[int, int]:
-        """(height, width), the numpy image shape."""
-        return (self.height, self.width)
-
-    @property
-    def fov_deg(self) -> tuple[float, float]:
-        """(horizontal, vertical) full field of view in degrees (centred-principal-point approximation)."""
-        return (
-            math.degrees(2.0 * math.atan(self.width / (2.0 * self.fx))),
-            math.degrees(2.0 * math.atan(self.height / (2.0 * self.fy))),
-        )
-
-    def resized(self, width: int, height: int) -> "CameraIntrinsics":
-        """Intrinsics of the same camera resampled to ``width x height``.
-
-        Image edges stay fixed: ``fx' = fx sx``, ``cx' = sx (cx + 0.5) - 0.5``
-        with ``sx = width / self.width`` (same for y).
-        """
-        sx = width / self.width
-        sy = height / self.height
-        return CameraIntrinsics(
-            width=width,
-            height=height,
-            fx=self.fx * sx,
-            fy=self.fy * sy,
-            cx=sx * (self.cx + 0.5) - 0.5,
-            cy=sy * (self.cy + 0.5) - 0.5,
-        )
-
-    def scaled(self, factor: float) -> "CameraIntrinsics":
-        """:meth:`resized` by ``factor``; the scaled size must be whole pixels."""
-        w, h = self.width * factor, self.height * factor
-        if abs(w - round(w)) > 1e-9 or abs(h - round(h)) > 1e-9:
-            raise ValueError(f"{self.width}x{self.height} * {factor} is not a whole number of pixels")
-        return self.resized(int(round(w)), int(round(h)))
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "CameraIntrinsics":
-        return cls(**data)
-
-    @classmethod
-    def d435_1280x720(cls) -> "CameraIntrinsics":
-        """GraspNet-1Billion RealSense D435 intrinsics at 1280x720."""
-        return cls(width=1280, height=720, fx=927.17, fy=927.37, cx=651.32, cy=349.62)
-
-    @classmethod
-    def d435_640x360(cls) -> "CameraIntrinsics":
-        """The harness default: :meth:`d435_1280x720` halved (fx 463.585, cx 325.41, cy 174.56)."""
-        return cls.d435_1280x720().scaled(0.5)
-
-
-def d435_1280x720() -> CameraIntrinsics:
-    """GraspNet-1Billion RealSense D435 intrinsics at 1280x720."""
-    return CameraIntrinsics.d435_1280x720()
-
-
-def d435_640x360() -> CameraIntrinsics:
-    """The harness default intrinsics: :func:`d435_1280x720` halved."""
-    return CameraIntrinsics.d435_640x360()
-
 
 # ----------------------------------------------------------------------------- poses
 
@@ -168,7 +71,7 @@ def look_at(position_m, target_m, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return T
 
 
-DEFAULT_WORKSPACE_CENTRE_M = (0.5, 0.0, 0.0)  # table top at z = 0, 0.5 m in front of the arm base
+DEFAULT_WORKSPACE_CENTRE_M = WORKSPACE_CENTRE_M  # table top at z = 0, 0.5 m in front of the arm base
 
 
 def workspace_camera_pose(
@@ -314,12 +217,7 @@ def projection_matrix(
 
 def view_matrix(T_world_cam: np.ndarray) -> np.ndarray:
     """4x4 OpenGL view matrix (world -> GL eye: x right, y up, z backward) from an OpenCV ``T_world_cam``."""
-    T = np.asarray(T_world_cam, dtype=np.float64)
-    R, t = T[:3, :3], T[:3, 3]
-    T_cam_world = np.eye(4)
-    T_cam_world[:3, :3] = R.T
-    T_cam_world[:3, 3] = -R.T @ t
-    return np.diag([1.0, -1.0, -1.0, 1.0]) @ T_cam_world
+    return np.diag([1.0, -1.0, -1.0, 1.0]) @ invert_transform(T_world_cam)
 
 
 def _gl_list(M: np.ndarray) -> list[float]:
@@ -339,25 +237,9 @@ def linearize_depth(depth_buffer: np.ndarray, near_m: float, far_m: float) -> np
 # ----------------------------------------------------------------------------- point clouds
 
 
-def depth_to_points_cam(depth_m: np.ndarray, intrinsics: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
-    """Back-project valid pixels: ``(points (N, 3) camera frame [m], pixels (N, 2) int as (u, v))``.
-
-    Invalid pixels (0, negative, non-finite) are dropped; order is row-major.
-    """
-    d = np.asarray(depth_m, dtype=np.float64)
-    if d.shape != intrinsics.shape:
-        raise ValueError(f"depth shape {d.shape} != intrinsics shape {intrinsics.shape}")
-    v, u = np.nonzero(np.isfinite(d) & (d > 0.0))
-    z = d[v, u]
-    pts = np.stack(((u - intrinsics.cx) * z / intrinsics.fx, (v - intrinsics.cy) * z / intrinsics.fy, z), axis=1)
-    return pts, np.stack((u, v), axis=1)
-
-
 def points_cam_to_world(points_cam: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
     """(N, 3) camera-frame points -> world frame."""
-    p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
-    T = np.asarray(T_world_cam, dtype=np.float64)
-    return p @ T[:3, :3].T + T[:3, 3]
+    return transform_points(T_world_cam, points_cam)
 
 
 def points_world_to_cam(points_world: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
@@ -365,15 +247,6 @@ def points_world_to_cam(points_world: np.ndarray, T_world_cam: np.ndarray) -> np
     p = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
     T = np.asarray(T_world_cam, dtype=np.float64)
     return (p - T[:3, 3]) @ T[:3, :3]
-
-
-def project_points(points_cam: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
-    """(N, 3) camera-frame points -> (N, 2) continuous pixel coordinates (u, v)."""
-    p = np.asarray(points_cam, dtype=np.float64).reshape(-1, 3)
-    return np.stack(
-        (intrinsics.fx * p[:, 0] / p[:, 2] + intrinsics.cx, intrinsics.fy * p[:, 1] / p[:, 2] + intrinsics.cy),
-        axis=1,
-    )
 
 
 @dataclass

@@ -34,7 +34,12 @@ class CellConfig:
 
     workspace_centre_m / workspace_size_m: the table region (world frame, metres)
     where scenes are built; park_tcp_m: where the tcp waits between attempts
-    (over the bin, out of the camera's view).
+    (over the bin, out of the camera's view); workspace_height_m: the height of the box
+    above the table where scene objects can be (what detectors get as the workspace);
+    fallen_below_table_m / fallen_outside_margin_m: an object more than this below the table
+    top, or more than this outside the workspace in x or y, has left the scene;
+    target_match_distance_m: how near the grasp point an object's visible surface must be for
+    the object to count as the grasp's target (clutter trials).
     """
 
     physics: PhysicsConfig = field(default_factory=default_physics)
@@ -47,6 +52,10 @@ class CellConfig:
     bin_centre_xy_m: tuple = diana7.BIN_CENTRE_XY_M
     park_height_m: float = 0.40
     pad_friction_anchor: bool = True
+    workspace_height_m: float = 0.35
+    fallen_below_table_m: float = 0.05
+    fallen_outside_margin_m: float = 0.10
+    target_match_distance_m: float = 0.05
 
     def to_dict(self) -> dict:
         return {
@@ -60,6 +69,10 @@ class CellConfig:
             "bin_centre_xy_m": list(self.bin_centre_xy_m),
             "park_height_m": self.park_height_m,
             "pad_friction_anchor": self.pad_friction_anchor,
+            "workspace_height_m": self.workspace_height_m,
+            "fallen_below_table_m": self.fallen_below_table_m,
+            "fallen_outside_margin_m": self.fallen_outside_margin_m,
+            "target_match_distance_m": self.target_match_distance_m,
             "robot": {
                 "tcp_from_flange_m": diana7.TCP_FROM_FLANGE_M,
                 "tcp_depth_m": diana7.TCP_DEPTH_M,
@@ -70,17 +83,21 @@ class CellConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "CellConfig":
+        """From :meth:`to_dict` output; settings missing in older results files take their defaults."""
+        later = {k: data[k] for k in ("workspace_height_m", "fallen_below_table_m", "fallen_outside_margin_m",
+                                      "target_match_distance_m") if k in data}
         return cls(
             physics=PhysicsConfig(**data["physics"]),
             arm=ArmConfig(**data["arm"]),
             gripper=GripperConfig(**data["gripper"]),
-            attempt=AttemptConfig(**data["attempt"]),
+            attempt=AttemptConfig.from_dict(data["attempt"]),
             camera=CameraConfig.from_dict(data["camera"]),
             workspace_centre_m=tuple(data["workspace_centre_m"]),
             workspace_size_m=tuple(data["workspace_size_m"]),
             bin_centre_xy_m=tuple(data["bin_centre_xy_m"]),
             park_height_m=data["park_height_m"],
             pad_friction_anchor=data["pad_friction_anchor"],
+            **later,
         )
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
-    from sbgrasp.cli import non_negative_int, positive_float, positive_int
+    from sbgrasp.cli_support import non_negative_int, positive_float, positive_int
 
     t = subparsers.add_parser(
         "train", help="train a grasp model (baseline / full) or the OBS segmentation net (seg)",
@@ -55,7 +55,7 @@ def register(subparsers) -> None:
 
 
 def _train(args) -> int:
-    from sbgrasp.cli import UserError, check_input_dir, check_output_dir
+    from sbgrasp.cli_support import UserError, check_input_dir, check_output_dir
     from sbgrasp.nn.checkpoint import CheckpointError
     from sbgrasp.training.trainer import TrainConfig, train
 
@@ -94,7 +94,7 @@ def _train(args) -> int:
 
 
 def _detect(args) -> int:
-    from sbgrasp.cli import check_output_dir
+    from sbgrasp.cli_support import check_output_dir
     from sbgrasp.detectors.registry import load_detector
     from sbgrasp.training.detect import run_detect
 
@@ -116,7 +116,7 @@ def _check_observation(path: str) -> None:
 
     import numpy as np
 
-    from sbgrasp.cli import UserError
+    from sbgrasp.cli_support import UserError
 
     p = Path(path)
     if not p.is_file():

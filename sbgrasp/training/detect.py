@@ -13,12 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
+from sbgrasp.core.camera import CameraIntrinsics
 from sbgrasp.grasp import DEPTH, HEIGHT, ROT, SCORE, TRANS, WIDTH, width_class
 
 CLASS_COLOURS = {0: (230, 40, 40), 1: (40, 200, 60), 2: (50, 90, 240)}
 CLASS_NAMES = {0: "small", 1: "medium", 2: "large"}
 FINGER_LENGTH_M = 0.04
 STUB_M = 0.04
+MIN_DRAW_Z_M = 1e-6  # outline points behind the camera are projected from this depth
 
 
 def gripper_segments(g: np.ndarray) -> np.ndarray:
@@ -36,23 +38,17 @@ def gripper_segments(g: np.ndarray) -> np.ndarray:
     return np.array([[P[a], P[b]] for a, b in segs])
 
 
-def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
-    z = np.maximum(points[..., 2], 1e-6)
-    u = K[0, 0] * points[..., 0] / z + K[0, 2]
-    v = K[1, 1] * points[..., 1] / z + K[1, 2]
-    return np.stack([u, v], axis=-1)
-
-
 def draw_grasps(image: np.ndarray, grasps: np.ndarray, K: np.ndarray, top: int = 20, thickness: int = 2):
     """A PIL image of ``image`` (H, W, 3 uint8) with the first ``top`` grasps drawn (best drawn last)."""
     from PIL import Image, ImageDraw
 
     im = Image.fromarray(np.ascontiguousarray(image[..., :3]).astype(np.uint8))
     dr = ImageDraw.Draw(im)
+    intr = CameraIntrinsics.from_K(K, width=im.width, height=im.height)
     sel = np.asarray(grasps).reshape(-1, 17)[:top]
     for g in sel[::-1]:
         col = CLASS_COLOURS[int(width_class(g[WIDTH]))]
-        for a, b in project(gripper_segments(g), K):
+        for a, b in intr.project(gripper_segments(g), min_z_m=MIN_DRAW_Z_M):
             dr.line([tuple(a), tuple(b)], fill=col, width=thickness)
     # legend
     for i, (c, name) in enumerate(CLASS_NAMES.items()):

@@ -18,7 +18,7 @@ DETECTOR_HELP = (
 
 
 def register(sub) -> None:
-    from sbgrasp.cli import non_negative_int, positive_float, positive_int
+    from sbgrasp.cli_support import non_negative_int, positive_float, positive_int
 
     p = sub.add_parser("trials", help="run the isolated or clutter grasp-trial protocol with a detector",
                        description="Run a trial protocol with a detector into a results directory "
@@ -108,7 +108,7 @@ def register(sub) -> None:
 
 
 def _detector_kwargs(items: list[str]) -> dict:
-    from sbgrasp.cli import UserError
+    from sbgrasp.cli_support import UserError
 
     out = {}
     for item in items:
@@ -131,7 +131,7 @@ def _run_dir(path: str, what: str = "run directory") -> str:
     """A results directory argument: exists and is a directory (the loaders say what else is wrong)."""
     from pathlib import Path
 
-    from sbgrasp.cli import UserError
+    from sbgrasp.cli_support import UserError
 
     p = Path(path)
     if p.exists() and not p.is_dir():
@@ -151,7 +151,7 @@ def _pct(x) -> str:
 
 
 def run_trials_cmd(args) -> int:
-    from sbgrasp.cli import RunFailedError, UserError, check_output_dir
+    from sbgrasp.cli_support import RunFailedError, UserError, check_output_dir
     from sbgrasp.trials.protocol import resolve_protocol
     from sbgrasp.trials.runner import RunOptions, RunStopped, run_trials
 
@@ -215,8 +215,9 @@ def run_trials_cmd(args) -> int:
 
 
 def run_serve_detector_cmd(args) -> int:
-    from sbgrasp.cli import UserError
-    from sbgrasp.detectors.remote import DEFAULT_MAX_MESSAGE_BYTES, serve_spec
+    from sbgrasp.cli_support import UserError
+    from sbgrasp.detectors.remote_server import DEFAULT_MAX_MESSAGE_BYTES
+    from sbgrasp.detectors.serving import serve_spec
 
     if args.spec.startswith("remote:"):
         raise UserError(f"{args.spec!r} is already a remote detector; serve the detector itself where it runs")
@@ -240,7 +241,7 @@ def run_serve_detector_cmd(args) -> int:
 
 
 def run_compare_cmd(args) -> int:
-    from sbgrasp.cli import EXIT_USER_ERROR
+    from sbgrasp.cli_support import EXIT_USER_ERROR
     from sbgrasp.trials.compare import run_compare
     from sbgrasp.trials.results import load_config
 

@@ -47,6 +47,20 @@ def flatten(d, prefix: str = "") -> dict:
     return out
 
 
+def _with_cell_defaults(env: dict) -> dict:
+    """The recorded env settings with every cell setting the run did not record filled in with its
+    default (a run made before a setting was recorded ran with today's default value)."""
+    if not isinstance(env.get("cell"), dict):
+        return env
+    from sbgrasp.sim.cell import CellConfig
+
+    try:
+        cell = CellConfig.from_dict(env["cell"]).to_dict()
+    except (TypeError, ValueError, KeyError):
+        return env
+    return {**env, "cell": cell}
+
+
 def dict_differences(a: dict | None, b: dict | None, prefix: str = "") -> list[tuple[str, object, object]]:
     """Keys whose values differ between two nested dicts: ``[(dotted_key, value_a, value_b)]``
     (a key missing on one side has value ``"<missing>"``)."""
@@ -94,7 +108,7 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
         else:
             notes.append("neither run recorded env settings; physics/camera equality cannot be checked")
     else:
-        ediff = dict_differences(env_a, env_b, "env")
+        ediff = dict_differences(_with_cell_defaults(env_a), _with_cell_defaults(env_b), "env")
         if ediff:
             warnings_.append(f"env settings (physics/camera/...) differ in {len(ediff)} key(s): {_fmt_diffs(ediff)}")
     va, vb = run_a.config.get("sbgrasp_version"), run_b.config.get("sbgrasp_version")

@@ -1,7 +1,20 @@
 """One trial of a protocol in one environment: observe, detect, pick a grasp, attempt, record.
 
 Used by every backend (in-process, worker processes, Ray), so results are the
-same whatever runs them. Rows follow the schema in :mod:`sbgrasp.trials.results`.
+same whatever runs them. Rows are :mod:`sbgrasp.trials.records` records.
+
+The trial drives the env's cell core (:class:`sbgrasp.envs.grasp_cell.GraspCell`,
+``env.unwrapped.grasp_cell``) through its public surface: observe, plan, execute, the
+``no_grasp`` bookkeeping and the privileged ground truth; of the env it uses ``reset``, the
+action-frame helpers (``to_world``, ``probe``, ``observation``) and ``episode_end``. Every grasp
+that executes is planned once and executed as planned.
+
+Reachability (``select="reachable"``): a candidate counts as reachable when its IK succeeds with
+the reachability stream (seed 0, ``REACHABILITY_IK_SEED``), as it always has; the attempt then
+executes with its own IK stream. Their plans are the same computation unless the IK fell back to
+random restarts (``GraspPlan.restarts_drawn``), so the reachability plan is executed as it is;
+only when it drew restarts is the grasp planned again in the attempt's stream (what the attempt
+executed before plans were kept), which keeps every outcome as it was.
 """
 
 from __future__ import annotations
@@ -13,6 +26,7 @@ import numpy as np
 
 from sbgrasp.detectors.base import DetectorInput
 from sbgrasp.trials.protocol import Protocol, TrialSpec
+from sbgrasp.trials.records import AttemptRecord, TrialRecord
 
 
 def make_env(protocol: Protocol, render: bool = False):
@@ -44,14 +58,31 @@ def make_env(protocol: Protocol, render: bool = False):
                            max_attempts=protocol.max_attempts, **kw)
 
 
-def _choose(env, grasps: np.ndarray, protocol: Protocol) -> tuple[np.ndarray, int]:
-    """The grasp to execute and its rank: the best, or the best reachable among the first candidates."""
+def _plan(genv, row):
+    """The grasp of ``row`` planned in the attempt's own IK stream (the plan ``step`` makes)."""
+    cell = genv.grasp_cell
+    g = genv.to_world(row)
+    return cell.plan(g, cell.scene_target(g.object_id))
+
+
+def _choose(genv, grasps: np.ndarray, protocol: Protocol):
+    """(row, rank, plan): the grasp to execute, its rank and its plan: the best, or the best
+    reachable among the first candidates (see the module docstring for the IK streams)."""
+    from sbgrasp.envs.grasp_env import REACHABILITY_IK_SEED
+
     if protocol.select == "top":
-        return grasps[0], 0
+        return grasps[0], 0, _plan(genv, grasps[0])
+    cell = genv.grasp_cell
     for i, row in enumerate(grasps[: protocol.max_candidates]):
-        if env.unwrapped.is_reachable(row):
-            return row, i
-    return grasps[0], 0  # none reachable: the attempt reports `unreachable`
+        g = genv.to_world(row)
+        target = cell.scene_target(g.object_id)
+        plan = cell.plan(g, target, ik_seed=REACHABILITY_IK_SEED)
+        if not plan.reachable:
+            continue
+        if plan.restarts_drawn:  # the attempt's stream may solve it another way (or not at all)
+            plan = cell.plan(g, target)
+        return row, i, plan
+    return grasps[0], 0, _plan(genv, grasps[0])  # none reachable: the attempt reports `unreachable`
 
 
 def rotation_distance_rad(Ra: np.ndarray, Rb: np.ndarray) -> float:
@@ -96,23 +127,31 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
     """
     t_start = time.perf_counter()
     genv = env.unwrapped
+    cell = genv.grasp_cell
     options = {"object": spec.object_name, "pose_index": spec.pose_index} if spec.kind == "isolated" else None
     t0 = time.perf_counter()
     obs, info = env.reset(seed=spec.seed, options=options)
     reset_s = time.perf_counter() - t0
-    placed = [o.name for o in genv.scene.objects]
-    catalogue = genv.builder.catalogue
+    placed = [o.name for o in cell.scene.objects]
+    catalogue = cell.catalogue
     rows: list[dict] = []
-    lo, hi = genv.workspace_box()
+    lo, hi = cell.workspace_box()
     privileged = bool(getattr(detector, "privileged", False))
     rehearses = privileged and bool(getattr(detector, "rehearses", False))
     attributing = attribution is not None and not rehearses
     failed_here: list = []  # world-frame grasps that failed on the current scene state
     consecutive_failures = 0
     end_reason = "max_attempts"
+
+    def emit(rec: AttemptRecord) -> None:
+        row = rec.to_dict()
+        rows.append(row)
+        if on_attempt:
+            on_attempt(row)
+
     for attempt in range(genv.max_attempts):
         t0 = time.perf_counter()
-        truth = genv.privileged_objects() if (privileged or attributing) else []
+        truth = cell.privileged_objects() if (privileged or attributing) else []
         probe = genv.probe() if (rehearses or attributing) else None
         inp = DetectorInput.from_observation(
             obs, workspace_min_m=lo, workspace_max_m=hi, trial=spec.index, attempt=attempt,
@@ -120,86 +159,91 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         grasps = detector.detect(inp)
         detect_s = time.perf_counter() - t0
         stats = getattr(detector, "last_stats", None)
-        render_s = float(genv.last_render_s)
-        row = {"trial": spec.index, "seed": spec.seed, "kind": spec.kind, "attempt": attempt,
-               "candidates": int(len(grasps))}
+        render_s = float(cell.last_frame.render_time_s) if cell.last_frame is not None else 0.0
+        rec = AttemptRecord(trial=spec.index, seed=spec.seed, kind=spec.kind, attempt=attempt,
+                            candidates=int(len(grasps)))
         if stats:
-            row["detector_stats"] = stats
+            rec.detector_stats = stats
         skipped = 0
         if protocol.skip_repeated_failures and failed_here and len(grasps):
             keep = np.array([not repeats_failure(genv, g, failed_here, protocol) for g in grasps], dtype=bool)
             skipped = int((~keep).sum())
             grasps = grasps[keep]
-        row["skipped_repeats"] = skipped
+        rec.skipped_repeats = skipped
         if len(grasps) == 0:
             target = spec.object_name if spec.kind == "isolated" else None
-            row.update(target_object=target, scale_class=catalogue.get(target).scale_class if target else None,
-                       outcome="no_grasp", success=False, lifted_object=None, grasp=None, grasp_width_m=None,
-                       grasp_rank=None, timings_s={"detect": detect_s, "render": render_s}, sim_time_s=0.0,
-                       detail="every candidate repeats a failed grasp" if skipped else "")
-            rows.append(row)
-            if on_attempt:
-                on_attempt(row)
+            rec.target_object = target
+            rec.scale_class = catalogue.get(target).scale_class if target else None
+            rec.outcome, rec.success, rec.lifted_object, rec.grasp, rec.grasp_width_m = "no_grasp", False, None, None, None
+            rec.grasp_rank = None
+            rec.timings_s = {"detect": detect_s, "render": render_s}
+            rec.sim_time_s = 0.0
+            rec.detail = "every candidate repeats a failed grasp" if skipped else ""
+            cell.record_no_grasp()
+            emit(rec)
             if spec.kind == "clutter":
                 end_reason = "no_grasp"
                 break  # the detector has nothing more to offer for this scene
-            obs = genv.observe()
+            obs = genv.observation(cell.observe())
             continue
         t0 = time.perf_counter()
-        chosen, rank = _choose(env, grasps, protocol)
+        chosen, rank, plan = _choose(genv, grasps, protocol)
         select_s = time.perf_counter() - t0
         if spec.kind == "isolated":
             target = spec.object_name
         else:
-            target = genv.nearest_object(chosen)
-        g_world_grasp = genv.to_world(chosen)
+            target = cell.nearest_object(plan.grasp_world.translation)
+        g_world_grasp = plan.grasp_world
         g_world = g_world_grasp.to_array()
         if recorder is not None:
             recorder.begin_attempt(genv, g_world)
-        obs, reward, terminated, truncated, info = env.step(chosen)
+        report = cell.execute(plan)
+        terminated, truncated = genv.episode_end()
+        obs = genv.observation(cell.observe())
         if recorder is not None:
-            recorder.end_attempt(info["outcome"])
-        lifted = info["lifted_object"]
-        if info["outcome"] == "success" and lifted:
+            recorder.end_attempt(report.outcome)
+        lifted = report.lifted_name
+        if report.outcome == "success" and lifted:
             target = lifted
         timings = {"detect": detect_s, "render": render_s, "select": select_s}
-        timings.update({k: float(v) for k, v in genv.last_attempt.timings_s.items()})
-        disturbance = info.get("disturbance_m", [])
-        row.update(target_object=target, scale_class=catalogue.get(target).scale_class if target else None,
-                   outcome=info["outcome"], success=info["outcome"] == "success", lifted_object=lifted,
-                   grasp=[float(x) for x in g_world], grasp_frame="world", grasp_width_m=float(g_world[1]),
-                   grasp_rank=rank, fallen=info.get("fallen", []), detail=info.get("detail", ""),
-                   max_disturbance_m=float(info.get("max_disturbance_m", 0.0)),
-                   objects_moved=int(sum(d > protocol.repeat_distance_m for _, d in disturbance)),
-                   disturbance_m=disturbance, timings_s=timings, sim_time_s=float(info.get("sim_time_s", 0.0)))
-        success = row["success"]
+        timings.update({k: float(v) for k, v in report.result.timings_s.items()})
+        disturbance = [[name, round(d, 6)] for name, d in report.disturbance]
+        rec.target_object = target
+        rec.scale_class = catalogue.get(target).scale_class if target else None
+        rec.outcome, rec.success, rec.lifted_object = report.outcome, report.outcome == "success", lifted
+        rec.grasp, rec.grasp_frame = [float(x) for x in g_world], "world"
+        rec.grasp_width_m, rec.grasp_rank = float(g_world[1]), rank
+        rec.fallen, rec.detail = list(report.fallen), report.result.detail
+        rec.max_disturbance_m = float(max((d for _, d in disturbance), default=0.0))
+        rec.objects_moved = int(sum(d > protocol.repeat_distance_m for _, d in disturbance))
+        rec.disturbance_m = disturbance
+        rec.timings_s, rec.sim_time_s = timings, float(report.result.sim_time_s)
+        success = rec.success
         if attributing and not success:
-            row.update(_attribute(attribution, dataclasses.replace(inp, privileged=truth, probe=probe)))
-        rows.append(row)
-        if on_attempt:
-            on_attempt(row)
+            for k, v in _attribute(attribution, dataclasses.replace(inp, privileged=truth, probe=probe)).items():
+                setattr(rec, k, v)
+        emit(rec)
         # the scene state changed (an object left or moved): earlier failures no longer repeat
-        if success or row["fallen"] or row["objects_moved"] > 0:
+        if success or rec.fallen or rec.objects_moved > 0:
             failed_here = []
         else:
             failed_here.append(g_world_grasp)
         consecutive_failures = 0 if success else consecutive_failures + 1
         if terminated or truncated:  # an isolated trial also terminates when its attempts are used
-            if not info["objects_remaining"]:
+            if report.cleared:
                 end_reason = "cleared"
             break
         if (protocol.max_consecutive_failures is not None and spec.kind == "clutter"
                 and consecutive_failures >= protocol.max_consecutive_failures):
             end_reason = "consecutive_failures"
             break
-    removed = list(genv.removed)
-    trial_row = {
-        "trial": spec.index, "seed": spec.seed, "kind": spec.kind, "status": "done", "error": None, "retries": 0,
-        "objects": placed, "objects_placed": len(placed), "removed": removed, "objects_removed": len(removed),
-        "attempts": len(rows), "successes": sum(r["success"] for r in rows), "end_reason": end_reason,
-        "wall_s": time.perf_counter() - t_start, "reset_s": reset_s, "pose_index": spec.pose_index,
-        "object": spec.object_name, "scene_removed_while_settling": genv.scene.manifest.removed,
-        "video": recorder.path if recorder is not None and recorder.path else None,
-    }
-    return rows, trial_row
-
+    removed = list(cell.removed)
+    trial = TrialRecord(
+        trial=spec.index, seed=spec.seed, kind=spec.kind, status="done", error=None, retries=0,
+        objects=placed, objects_placed=len(placed), removed=removed, objects_removed=len(removed),
+        attempts=len(rows), successes=sum(r["success"] for r in rows), end_reason=end_reason,
+        wall_s=time.perf_counter() - t_start, reset_s=reset_s, pose_index=spec.pose_index,
+        object=spec.object_name, scene_removed_while_settling=cell.scene.manifest.removed,
+        video=recorder.path if recorder is not None and recorder.path else None,
+    )
+    return rows, trial.to_dict()

@@ -25,20 +25,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from sbgrasp.trials.records import ATTEMPT_REQUIRED, TRIAL_REQUIRED, AttemptRecord, TrialRecord
+
 CONFIG_FILE = "config.json"
 ATTEMPTS_FILE = "attempts.jsonl"
 TRIALS_FILE = "trials.jsonl"
 SUMMARY_FILE = "summary.json"
 
-# the attempt outcome codes (same list and order as sbgrasp.sim.attempt.OUTCOMES; duplicated
-# here so that reading results never imports the simulator)
-OUTCOMES = ("success", "no_grasp", "unreachable", "collision", "empty", "slipped", "wrong_object", "physics_error")
-SCALE_CLASSES = ("GSS", "GDS", "large")
+# the attempt outcome codes and the scale classes: one definition each, in sbgrasp.core (below the
+# simulator, so reading results never imports it)
+from sbgrasp.core.outcome import OUTCOMES  # noqa: E402,F401
+from sbgrasp.core.scale import SCALE_CLASSES  # noqa: E402,F401
 KINDS = ("isolated", "clutter")
 TRIAL_STATUSES = ("done", "error")
 
-_ATTEMPT_REQUIRED = ("trial", "seed", "kind", "attempt", "outcome", "success")
-_TRIAL_REQUIRED = ("trial", "seed", "kind", "status")
+_ATTEMPT_REQUIRED = ATTEMPT_REQUIRED
+_TRIAL_REQUIRED = TRIAL_REQUIRED
 
 
 class RunFormatError(ValueError):
@@ -170,8 +172,12 @@ class ResultsWriter:
         text = json.dumps(config, default=_json_default, indent=2, sort_keys=True) + "\n"
         return atomic_write_text(self.config_path, text)
 
-    def append_attempt(self, record: dict) -> None:
-        """Append one attempt record (see the module docstring for the schema)."""
+    def append_attempt(self, record) -> None:
+        """Append one attempt record: an :class:`~sbgrasp.trials.records.AttemptRecord` or its dict
+        (a key the schema does not know, or a required one missing, is a ValueError)."""
+        if isinstance(record, AttemptRecord):
+            record = record.to_dict()
+        AttemptRecord.check_keys(record, "attempt")
         _check_record(record, _ATTEMPT_REQUIRED, "attempt")
         if record["outcome"] not in OUTCOMES:
             raise ValueError(f"attempt record: unknown outcome {record['outcome']!r} (expected one of {OUTCOMES})")
@@ -179,8 +185,12 @@ class ResultsWriter:
             raise ValueError(f"attempt record: success={record['success']!r} contradicts outcome {record['outcome']!r}")
         self._append(self.attempts_path, record, self.fsync)
 
-    def append_trial(self, record: dict) -> None:
-        """Append one finished-trial record; write it after all attempts of that trial."""
+    def append_trial(self, record) -> None:
+        """Append one finished-trial record (a :class:`~sbgrasp.trials.records.TrialRecord` or its
+        dict, checked like attempts); write it after all attempts of that trial."""
+        if isinstance(record, TrialRecord):
+            record = record.to_dict()
+        TrialRecord.check_keys(record, "trial")
         _check_record(record, _TRIAL_REQUIRED, "trial")
         if record["status"] not in TRIAL_STATUSES:
             raise ValueError(f"trial record: status must be one of {TRIAL_STATUSES}, got {record['status']!r}")

@@ -25,6 +25,7 @@ from pathlib import Path
 
 from sbgrasp.trials.backends import Job, run_local, run_ray
 from sbgrasp.trials.protocol import Protocol, trial_list
+from sbgrasp.trials.records import TrialRecord
 from sbgrasp.trials.results import ResultsWriter, finished_trials, load_config, prepare_resume
 
 
@@ -68,7 +69,7 @@ def environment_config(protocol: Protocol) -> dict:
     env = make_env(protocol)
     try:
         cfg = env.unwrapped.config_dict()
-        cfg["renderer"] = env.unwrapped.cell.camera.renderer
+        cfg["renderer"] = env.unwrapped.renderer
     finally:
         env.close()
     return cfg
@@ -76,7 +77,7 @@ def environment_config(protocol: Protocol) -> dict:
 
 def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     """Run (or resume) a protocol with a detector; returns the summary dict."""
-    from sbgrasp.assets.catalogue import load_catalogue
+    from sbgrasp.catalogue import load_catalogue
     from sbgrasp.trials.report import write_report
     from sbgrasp.trials.summary import write_summary
 
@@ -173,11 +174,7 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
 
     def on_error(spec, message: str, retries: int, kind: str = "trial") -> None:
         ran.add(spec.index)
-        writer.append_trial({"trial": spec.index, "seed": spec.seed, "kind": spec.kind, "status": "error",
-                             "error": message[-4000:], "error_kind": kind, "retries": retries, "objects": [],
-                             "objects_placed": 0, "removed": [], "objects_removed": 0, "attempts": 0,
-                             "successes": 0, "wall_s": 0.0, "pose_index": spec.pose_index,
-                             "object": spec.object_name})
+        writer.append_trial(TrialRecord.error_row(spec, message, retries, kind))
         progress.error(spec, message)
         if kind == "detector" and options.stop_on_detector_error and not stopped:
             stopped.update(trial=spec.index, message=message)
