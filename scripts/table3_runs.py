@@ -75,6 +75,8 @@ def main(argv=None) -> int:
                 continue
             r = compare_runs(folder / da, folder / db, quiet=True)
             for fig, t in r["tests"].items():
+                if kind == "isolated" and fig == "sr" and "first_attempt_sr" in r["tests"]:
+                    continue  # one attempt per trial: the same figure, shown with its exact test
                 lo, hi = t["ci95"] if t.get("ci95") else (None, None)
                 ci = "" if lo is None else f" [{100 * lo:+.1f}, {100 * hi:+.1f}]"
                 rows.append(f"| {db} vs {da} ({kind}) | {fig} | {100 * t['a']:.1f} | {100 * t['b']:.1f} | "
