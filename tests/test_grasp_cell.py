@@ -220,9 +220,8 @@ def test_every_shipped_result_row_fits_the_records():
     """The runs in docs/results (and runs/, when there) have no key the records do not know."""
     root = PACKAGE.parent
     dirs = [p.parent for p in sorted((root / "docs" / "results").rglob("trials.jsonl"))]
+    assert dirs, "docs/results/ holds the committed runs behind the README: none found"
     dirs += [p.parent for p in sorted((root / "runs").rglob("trials.jsonl"))][:20]
-    if not dirs:
-        pytest.skip("no result runs in this checkout")
     for d in dirs:
         run = load_run(d, warn=False)
         for a in run.attempts:
