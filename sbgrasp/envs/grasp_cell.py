@@ -190,10 +190,13 @@ class GraspCell:
         return GraspPlan(grasp_world, target, tuple(np.asarray(q, dtype=np.float64) for q in path), bool(info), "",
                          ik_seed, drawn, ik_s, self._state)
 
-    def execute(self, plan: GraspPlan) -> AttemptReport:
+    def execute(self, plan: GraspPlan, *, finish_motion: bool = True) -> AttemptReport:
         """Execute a plan of the current state as it is (an unreachable plan is an ``unreachable``
         attempt) and update the scene: a lifted object goes to the bin and leaves the scene, as do
-        objects that fell off the table. ValueError for a plan of an earlier state."""
+        objects that fell off the table. ValueError for a plan of an earlier state.
+        ``finish_motion=False``: a success that lifts the scene's last object ends with the object
+        held (no carry to the bin, no return home: no outcome depends on them; see
+        :func:`~sbgrasp.sim.attempt.execute_path`)."""
         self._require("execute")
         if plan.state != self._state:
             raise ValueError("this plan was made in an earlier state of the cell (the scene changed since): plan again")
@@ -202,7 +205,8 @@ class GraspCell:
         self._state += 1
         result = execute_path(cell, plan.grasp_world, None if plan.path is None else list(plan.path),
                               plan.reason if plan.path is None else plan.flipped, self.scene.body_ids,
-                              target=plan.target, config=self.config.attempt, ik_s=plan.ik_s)
+                              target=plan.target, config=self.config.attempt, ik_s=plan.ik_s,
+                              finish_motion=finish_motion)
         self.attempts += 1
         self.last_result = result
         disturbance = [(name, float(np.linalg.norm(cell.world.body_pose(b)[0] - p0)))

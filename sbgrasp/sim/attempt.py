@@ -166,11 +166,17 @@ def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target:
 
 
 def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int], *, target: int | None = None,
-                 config: AttemptConfig | None = None, decide_only: bool = False, ik_s: float = 0.0) -> AttemptResult:
+                 config: AttemptConfig | None = None, decide_only: bool = False, ik_s: float = 0.0,
+                 finish_motion: bool = True) -> AttemptResult:
     """Run one attempt along a planned path (:func:`plan_grasp`'s ``(path, info)``: joint waypoints
     and ``flipped``, or ``(None, reason)`` for an unreachable grasp, reported as ``unreachable``).
     ``ik_s``: the wall-clock seconds the planning took (reported as the "ik" phase). Uses no
-    random numbers: the same plan in the same state gives the same attempt."""
+    random numbers: the same plan in the same state gives the same attempt.
+
+    ``finish_motion=False``: after a success that lifted the last object of the scene, the arm
+    does not carry it to the bin and return home (nothing is left that the motion could move, so
+    no outcome depends on it; the caller removes the object). The trial runner passes False
+    unless it records a video."""
     cfg = config or AttemptConfig()
     world, arm, gripper = cell.world, cell.arm, cell.gripper
     retreat = _no_op if decide_only else _retreat
@@ -272,7 +278,8 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
         return result("wrong_object", lifted_object=lifted, touched_objects=touched, flipped=flipped)
     if target is not None:
         lifted = target
-    release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
+    if finish_motion or len(scene_objects) > 1:
+        release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
     timer.mark("motion")
     return result("success", lifted_object=lifted, touched_objects=touched, flipped=flipped)
 

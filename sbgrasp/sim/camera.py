@@ -360,6 +360,8 @@ class Camera:
             W, H, viewMatrix=self._view, projectionMatrix=self._proj, renderer=renderer, flags=flags,
             shadow=0,  # shadow maps depend on render history in the EGL plugin: keep frames reproducible
         )
+        self.world.frames_total = getattr(self.world, "frames_total", 0) + 1
+        self.world.render_wall_s = getattr(self.world, "render_wall_s", 0.0) + (time.perf_counter() - t0)
         buf = np.asarray(depth_buffer, dtype=np.float64).reshape(H, W)
         depth = linearize_depth(buf, cfg.near_m, cfg.far_m)
         depth[buf >= 1.0 - 1e-6] = 0.0  # nothing rendered there (beyond far or empty)

@@ -41,7 +41,8 @@ import inspect
 from typing import Callable, Protocol
 
 import numpy as np
-from scipy import ndimage
+
+from sbgrasp.sim.filters import binary_dilation_cross, gaussian_filter_reflect
 
 
 class _Intrinsics(Protocol):  # what the models need from CameraIntrinsics
@@ -229,7 +230,7 @@ def _smooth_unit_field(rng: np.random.Generator, shape, smooth_px: float) -> np.
     """Gaussian random field with zero mean, unit marginal std, correlation length ~smooth_px."""
     f = rng.standard_normal(shape, dtype=np.float32)
     if smooth_px > 0.0:
-        f = ndimage.gaussian_filter(f, smooth_px, mode="reflect", truncate=3.0)
+        f = gaussian_filter_reflect(f, smooth_px, truncate=3.0)  # == scipy.ndimage, mode "reflect"
         std = f.std()
         if std > 0.0:
             f /= std
@@ -327,7 +328,7 @@ def d435_noise(
     if edge_hole_prob > 0.0:
         edges = depth_edges(d, edge_threshold_rel, edge_threshold_m)
         if edge_hole_width_px > 1:
-            edges = ndimage.binary_dilation(edges, iterations=int(edge_hole_width_px) - 1) & valid
+            edges = binary_dilation_cross(edges, iterations=int(edge_hole_width_px) - 1) & valid
         holes |= edges & (rng.random(shape) < edge_hole_prob)
     if grazing_deg < 90.0:
         cos = _incidence_cos(d, intrinsics, "view_ray")

@@ -8,6 +8,7 @@ settings live in :class:`PhysicsConfig`, which is saved with every result.
 from __future__ import annotations
 
 import contextlib
+import time
 import dataclasses
 import os
 import sys
@@ -60,6 +61,10 @@ class World:
         self._closed = False
         self.sim_time_s = 0.0
         self.steps = 0
+        self.steps_total = 0        # steps over the World's life (reset() does not zero it)
+        self.step_wall_s = 0.0      # wall-clock seconds spent inside stepSimulation over the World's life
+        self.frames_total = 0       # camera images rendered (sbgrasp.sim.camera.Camera) over the World's life
+        self.render_wall_s = 0.0    # wall-clock seconds spent inside getCameraImage for them
         self.step_hooks: list = []  # callables hook(world) run after every step (video recording)
         self.renderer_state = None  # set once by sbgrasp.sim.renderer.prepare_renderer (EGL or TinyRenderer)
         self.apply_physics()
@@ -144,17 +149,25 @@ class World:
 
     # ------------------------------------------------------------------ stepping
     def step(self, n: int = 1) -> None:
-        """Advance the simulation ``n`` steps of ``physics.dt_s``."""
+        """Advance the simulation ``n`` steps of ``physics.dt_s`` (``step_wall_s`` counts the time
+        spent inside the engine, ``steps_total`` the steps: the floor benchmark reads both)."""
         step = self.pb.stepSimulation
+        clock = time.perf_counter
         if not self.step_hooks:
+            t0 = clock()
             for _ in range(n):
                 step()
+            self.step_wall_s += clock() - t0
             self.steps += n
+            self.steps_total += n
             self.sim_time_s += n * self.physics.dt_s
             return
         for _ in range(n):
+            t0 = clock()
             step()
+            self.step_wall_s += clock() - t0
             self.steps += 1
+            self.steps_total += 1
             self.sim_time_s += self.physics.dt_s
             for hook in self.step_hooks:
                 hook(self)

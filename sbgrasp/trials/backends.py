@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import sys
+import time
 import traceback
 from dataclasses import dataclass, field
 from multiprocessing.connection import wait
@@ -120,7 +122,10 @@ class _WorkerDetector:
 
 
 class _TrialWorker:
-    """Lives in a worker: one environment and one detector, reused across trials."""
+    """Lives in a worker: one environment and one detector, reused across trials.
+
+    ``timings_s`` says where its start-up went (``env``: building the environment, with the
+    renderer's context and the cell's assets; ``detector``: loading the detector)."""
 
     def __init__(self, job: Job):
         os.environ.setdefault("OMP_NUM_THREADS", str(job.threads_per_worker))
@@ -128,19 +133,26 @@ class _TrialWorker:
 
         self.job = job
         self.protocol = Protocol.from_dict(job.protocol)
+        t0 = time.perf_counter()
         self.detector = _WorkerDetector(job)
+        t1 = time.perf_counter()
         self.env = make_env(self.protocol, render=job.video != "none")
+        t2 = time.perf_counter()
         self.attribution = None
         if job.attribute_failures:
             from sbgrasp.detectors.physics_oracle import attribution_oracle
 
             self.attribution = attribution_oracle()
-        try:
-            import torch
-
+        self.timings_s = {"detector": t1 - t0, "env": t2 - t1, "attribution": time.perf_counter() - t2}
+        torch = sys.modules.get("torch")  # only a detector that uses torch has loaded it: never import it here
+        if torch is not None:
             torch.set_num_threads(job.threads_per_worker)
-        except ImportError:
-            pass
+
+    def env_config(self) -> dict:
+        """Every setting of this worker's environment (what ``config.json`` records as ``env``)."""
+        cfg = self.env.unwrapped.config_dict()
+        cfg["renderer"] = self.env.unwrapped.renderer
+        return cfg
 
     def run(self, spec: TrialSpec, on_attempt: Callable[[dict], None] | None = None):
         from sbgrasp.trials.episode import run_trial
@@ -164,18 +176,27 @@ class _TrialWorker:
         self.env.close()
 
 
-def _worker_main(conn, job: Job) -> None:
+def _worker_main(conn, job: Job, spawned_at: float = 0.0) -> None:
+    """A worker process: build the worker, say "ready" (with the environment's settings and where
+    the start-up went), then run the trials it is sent until it is sent None."""
+    entered = time.time()
     try:
         worker = _TrialWorker(job)
+        info = {"env": worker.env_config(), "pid": os.getpid(),
+                "timings_s": {"process_start": entered - spawned_at if spawned_at else None, **worker.timings_s},
+                "ready_at": time.time()}
     except Exception:
         conn.send(("fatal", None, traceback.format_exc()))
         return
-    conn.send(("ready", None, None))
+    conn.send(("ready", None, info))
     while True:
         msg = conn.recv()
         if msg is None:
             break
-        spec = TrialSpec(**msg)
+        spec_dict, extras = msg
+        spec = TrialSpec(**spec_dict)
+        if "privileged" in extras:
+            job.privileged = bool(extras["privileged"])
         try:
             rows, trial = worker.run(spec, on_attempt=lambda row: conn.send(("attempt", spec.index, row)))
             conn.send(("trial", spec.index, trial))
@@ -205,80 +226,153 @@ class WorkerCrash(RuntimeError):
         self.detail = detail
 
 
-def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
-              max_retries: int = 1, should_stop: Callable[[], bool] | None = None) -> None:
-    """Run ``specs`` in ``workers`` processes (spawned, so each has its own simulator).
+#: thread counts a worker process is started with when several share the machine (unless set
+#: already): one BLAS / OpenMP / llvmpipe thread each, so that N workers use N cores and do not
+#: oversubscribe them. Rendered images do not depend on LP_NUM_THREADS (checked bit for bit).
+_POOLED_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS")
 
-    Callbacks run in this process, in arrival order: ``on_attempt(row)``,
-    ``on_trial(row)``, ``on_error(spec, message, retries, kind)`` (the final failure of a trial;
-    ``kind`` in :data:`ERROR_KINDS`). Attempt rows of a trial that later fails are discarded by
-    the caller (the trial row is what makes a trial count). ``should_stop``: see the module docstring.
+
+class _ChildEnvironment:
+    """Temporarily set environment variables (those not set already) while child processes start."""
+
+    def __init__(self, values: dict):
+        self.values = {k: v for k, v in values.items() if k not in os.environ}
+
+    def __enter__(self):
+        os.environ.update(self.values)
+
+    def __exit__(self, *exc):
+        for k in self.values:
+            os.environ.pop(k, None)
+
+
+class LocalPool:
+    """Worker processes on this machine (spawned, so each has its own simulator), started as soon
+    as the run knows its job so that their start-up (imports, renderer context, assets, detector)
+    overlaps the runner's own; they are reused for every trial of the run.
+
+    ``wait_ready()`` returns the first worker's "ready" report (its environment settings and
+    start-up timings); ``run(specs, ...)`` hands trials out one at a time to whichever worker is
+    free (so none idles while trials are left) and replaces a worker that dies; ``close()``
+    stops them. A worker that cannot start raises :class:`WorkerCrash`.
     """
-    if workers <= 1:
-        _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries, should_stop)
-        return
-    ctx = mp.get_context("spawn")
-    pending = list(specs)
-    retries: dict[int, int] = {}
-    busy: dict = {}   # conn -> (process, spec or None)
-    procs: list = []
 
-    def spawn():
-        parent, child = ctx.Pipe()
-        p = ctx.Process(target=_worker_main, args=(child, job), daemon=True)
-        p.start()
+    def __init__(self, job: Job, workers: int):
+        if workers < 1:
+            raise ValueError(f"workers must be a positive integer, got {workers!r}")
+        self.job = job
+        self.workers = int(workers)
+        self._ctx = mp.get_context("spawn")
+        self._busy: dict = {}    # conn -> (process, spec or None)
+        self._procs: list = []
+        self._idle: list = []    # conns that said "ready" and wait for a trial
+        self.ready_reports: list[dict] = []
+        self.started_at = time.time()
+        self.first_trial_at: float | None = None
+        pinned = {k: str(job.threads_per_worker) for k in _POOLED_THREAD_VARS} if workers > 1 else {}
+        self._child_env = pinned
+        for _ in range(self.workers):
+            self._spawn()
+
+    def _spawn(self):
+        parent, child = self._ctx.Pipe()
+        p = self._ctx.Process(target=_worker_main, args=(child, self.job, time.time()), daemon=True)
+        with _ChildEnvironment(self._child_env):
+            p.start()
         child.close()
-        busy[parent] = (p, None)
-        procs.append(p)
+        self._busy[parent] = (p, None)
+        self._procs.append(p)
         return parent
 
-    def fail(spec: TrialSpec, message: str, kind: str) -> None:
-        n = retries.get(spec.index, 0)
-        if n < max_retries:
-            retries[spec.index] = n + 1
-            pending.insert(0, spec)
-        else:
-            on_error(spec, message, n, kind)
+    def _receive(self, timeout=None):
+        """[(conn, message or None if the worker died)] of the workers that have something to say."""
+        conns = list(self._busy)
+        sentinels = {self._busy[c][0].sentinel: c for c in conns}
+        out = []
+        for r in wait(conns + list(sentinels), timeout=timeout):
+            conn = sentinels.get(r, r)
+            if conn not in self._busy or any(conn is c for c, _ in out):
+                continue
+            try:
+                if r in sentinels and not conn.poll():
+                    raise EOFError
+                out.append((conn, conn.recv()))
+            except (EOFError, ConnectionError, OSError):
+                out.append((conn, None))
+        return out
 
-    def feed(conn) -> None:
-        p, _ = busy[conn]
-        if pending and not _stopping(should_stop):
-            spec = pending.pop(0)
-            busy[conn] = (p, spec)
-            conn.send(spec.to_dict())
-        else:
-            conn.send(None)
-            busy.pop(conn)
+    def _note_ready(self, conn, info) -> None:
+        self.ready_reports.append(info if isinstance(info, dict) else {})
+        self._idle.append(conn)
 
-    for _ in range(min(workers, len(specs))):
-        spawn()
-    try:
-        while busy:
-            conns = list(busy)
-            sentinels = {busy[c][0].sentinel: c for c in conns}
-            ready = wait(conns + list(sentinels))
-            for r in ready:
-                conn = sentinels.get(r, r)
-                if conn not in busy:
-                    continue
-                p, spec = busy[conn]
-                try:
-                    if r in sentinels and not conn.poll():
-                        raise EOFError
-                    kind, index, payload = conn.recv()
-                except (EOFError, ConnectionError, OSError):
-                    # the worker died (crash, kill, segfault): its trial is an error; replace the worker
-                    busy.pop(conn)
+    def wait_ready(self) -> dict:
+        """Block until one worker is ready and return its report; WorkerCrash if one cannot start
+        (or every worker died before saying ready)."""
+        while not self.ready_reports:
+            if not self._busy:
+                raise WorkerCrash("no worker could start")
+            for conn, msg in self._receive():
+                if msg is None:
+                    p, _ = self._busy.pop(conn)
                     p.join(timeout=1)
-                    code = p.exitcode
-                    if spec is not None:
-                        fail(spec, f"worker process died (exit code {code}) during trial {spec.index}", "worker")
-                    if pending and not _stopping(should_stop):
-                        spawn()  # the replacement asks for work when it is ready
-                    continue
+                    raise WorkerCrash(f"a worker process died while starting (exit code {p.exitcode})")
+                kind, _, payload = msg
                 if kind == "fatal":
                     raise WorkerCrash("a worker could not start", payload)
                 if kind == "ready":
+                    self._note_ready(conn, payload)
+        return self.ready_reports[0]
+
+    def run(self, specs: list[TrialSpec], on_attempt, on_trial, on_error, max_retries: int = 1,
+            should_stop: Callable[[], bool] | None = None, extras: dict | None = None) -> None:
+        """Run ``specs`` on the pool; callbacks as for :func:`run_local`. ``extras`` travel with
+        every trial (``privileged``: the detector's flag as the runner found it)."""
+        pending = list(specs)
+        retries: dict[int, int] = {}
+        extras = dict(extras or {})
+
+        def fail(spec: TrialSpec, message: str, kind: str) -> None:
+            n = retries.get(spec.index, 0)
+            if n < max_retries:
+                retries[spec.index] = n + 1
+                pending.insert(0, spec)
+            else:
+                on_error(spec, message, n, kind)
+
+        def feed(conn) -> None:
+            p, _ = self._busy[conn]
+            if pending and not _stopping(should_stop):
+                spec = pending.pop(0)
+                self._busy[conn] = (p, spec)
+                if self.first_trial_at is None:
+                    self.first_trial_at = time.time()
+                conn.send((spec.to_dict(), extras))
+            else:
+                conn.send(None)
+                self._busy.pop(conn)
+
+        idle, self._idle = self._idle, []
+        for conn in idle:
+            feed(conn)
+        while self._busy:
+            for conn, msg in self._receive():
+                if conn not in self._busy:
+                    continue
+                p, spec = self._busy[conn]
+                if msg is None:
+                    # the worker died (crash, kill, segfault): its trial is an error; replace the worker
+                    self._busy.pop(conn)
+                    p.join(timeout=1)
+                    if spec is not None:
+                        fail(spec, f"worker process died (exit code {p.exitcode}) during trial {spec.index}", "worker")
+                    if pending and not _stopping(should_stop):
+                        self._spawn()  # the replacement asks for work when it is ready
+                    continue
+                kind, index, payload = msg
+                if kind == "fatal":
+                    raise WorkerCrash("a worker could not start", payload)
+                if kind == "ready":
+                    self.ready_reports.append(payload if isinstance(payload, dict) else {})
                     feed(conn)
                 elif kind == "attempt":
                     on_attempt(payload)
@@ -289,89 +383,72 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
                 elif kind == "error":
                     fail(spec, *_error_payload(payload))
                     feed(conn)
-    finally:
-        for p in procs:
+
+    def close(self) -> None:
+        """Stop every worker. A worker has sent all it had when it is told to stop (or is not
+        needed): it is terminated rather than waited for while it tears its simulator down."""
+        for conn in list(self._busy):
+            try:
+                conn.send(None)
+            except (OSError, ValueError):
+                pass
+        for p in self._procs:
             if p.is_alive():
                 p.terminate()
+        for p in self._procs:
             p.join(timeout=2)
+        self._busy.clear()
+        self._idle = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
+              max_retries: int = 1, should_stop: Callable[[], bool] | None = None,
+              pool: LocalPool | None = None, extras: dict | None = None) -> None:
+    """Run ``specs`` in ``workers`` processes (spawned, so each has its own simulator; one worker
+    is still a separate process, so a segfault cannot take the runner down).
+
+    Callbacks run in this process, in arrival order: ``on_attempt(row)``,
+    ``on_trial(row)``, ``on_error(spec, message, retries, kind)`` (the final failure of a trial;
+    ``kind`` in :data:`ERROR_KINDS`). Attempt rows of a trial that later fails are discarded by
+    the caller (the trial row is what makes a trial count). ``should_stop``: see the module docstring.
+    ``pool``: workers started earlier (:class:`LocalPool`; closed here). ``SBGRASP_INLINE=1``
+    runs the trials in this process instead (tests).
+    """
+    if pool is None and os.environ.get("SBGRASP_INLINE") == "1":
+        _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries, should_stop)
+        return
+    pool = pool or LocalPool(job, max(1, min(workers, len(specs))))
+    try:
+        pool.run(specs, on_attempt, on_trial, on_error, max_retries=max_retries, should_stop=should_stop,
+                 extras=extras)
+    finally:
+        pool.close()
 
 
 def _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries, should_stop=None) -> None:
-    """One worker: still a separate process per run, so a segfault cannot take the runner down."""
-    if os.environ.get("SBGRASP_INLINE") == "1":
-        worker = _TrialWorker(job)
-        try:
-            for spec in specs:
-                if _stopping(should_stop):
-                    break
-                for k in range(max_retries + 1):
-                    try:
-                        rows, trial = worker.run(spec, on_attempt=on_attempt)
-                        trial["retries"] = k
-                        on_trial(trial)
-                        break
-                    except Exception as exc:
-                        if k == max_retries:
-                            on_error(spec, traceback.format_exc(), k, error_kind(exc))
-        finally:
-            worker.close()
-        return
-    # a single subprocess worker, with the same crash handling as the pool
-    _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries, should_stop)
-
-
-def _pool_of_one(job, specs, on_attempt, on_trial, on_error, max_retries, should_stop=None) -> None:
-    ctx = mp.get_context("spawn")
-    pending = list(specs)
-    retries: dict[int, int] = {}
-    while pending and not _stopping(should_stop):
-        parent, child = ctx.Pipe()
-        p = ctx.Process(target=_worker_main, args=(child, job), daemon=True)
-        p.start()
-        child.close()
-        current = None
-        try:
-            while True:
-                if not parent.poll(None) and not p.is_alive():
-                    raise EOFError
-                kind, index, payload = parent.recv()
-                if kind == "fatal":
-                    raise WorkerCrash("the worker could not start", payload)
-                if kind in ("ready", "trial", "error"):
-                    if kind == "trial":
-                        payload["retries"] = retries.get(index, 0)
-                        on_trial(payload)
-                    elif kind == "error":
-                        message, ekind = _error_payload(payload)
-                        _retry_or_fail(current, message, retries, pending, on_error, max_retries, ekind)
-                    current = None
-                    if not pending or _stopping(should_stop):
-                        parent.send(None)
-                        break
-                    current = pending.pop(0)
-                    parent.send(current.to_dict())
-                elif kind == "attempt":
-                    on_attempt(payload)
-        except (EOFError, ConnectionError, OSError):
-            p.join(timeout=1)
-            if current is not None:
-                _retry_or_fail(current, f"worker process died (exit code {p.exitcode}) during trial {current.index}",
-                               retries, pending, on_error, max_retries, "worker")
+    """The trials in this process, one after another (``SBGRASP_INLINE=1``: tests)."""
+    worker = _TrialWorker(job)
+    try:
+        for spec in specs:
             if _stopping(should_stop):
                 break
-        finally:
-            p.join(timeout=5)
-            if p.is_alive():
-                p.terminate()
-
-
-def _retry_or_fail(spec, message, retries, pending, on_error, max_retries, kind: str = "trial") -> None:
-    n = retries.get(spec.index, 0)
-    if n < max_retries:
-        retries[spec.index] = n + 1
-        pending.insert(0, spec)
-    else:
-        on_error(spec, message, n, kind)
+            for k in range(max_retries + 1):
+                try:
+                    rows, trial = worker.run(spec, on_attempt=on_attempt)
+                    trial["retries"] = k
+                    on_trial(trial)
+                    break
+                except Exception as exc:
+                    if k == max_retries:
+                        on_error(spec, traceback.format_exc(), k, error_kind(exc))
+    finally:
+        worker.close()
 
 
 def run_ray(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,

@@ -125,6 +125,7 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
     attempt it searches the pre-attempt scene state, and the row records whether a succeeding
     grasp existed there ("detector": the detector's choice failed) or not ("cell").
     """
+    started_at = time.time()
     t_start = time.perf_counter()
     genv = env.unwrapped
     cell = genv.grasp_cell
@@ -197,9 +198,14 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         g_world = g_world_grasp.to_array()
         if recorder is not None:
             recorder.begin_attempt(genv, g_world)
-        report = cell.execute(plan)
+        report = cell.execute(plan, finish_motion=recorder is not None)
         terminated, truncated = genv.episode_end()
-        obs = genv.observation(cell.observe())
+        success = report.outcome == "success"
+        consecutive_failures = 0 if success else consecutive_failures + 1
+        ends = (terminated or truncated or (protocol.max_consecutive_failures is not None and spec.kind == "clutter"
+                                            and consecutive_failures >= protocol.max_consecutive_failures))
+        if not ends:  # the next attempt's observation (none is rendered after the last attempt)
+            obs = genv.observation(cell.observe())
         if recorder is not None:
             recorder.end_attempt(report.outcome)
         lifted = report.lifted_name
@@ -228,7 +234,6 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
             failed_here = []
         else:
             failed_here.append(g_world_grasp)
-        consecutive_failures = 0 if success else consecutive_failures + 1
         if terminated or truncated:  # an isolated trial also terminates when its attempts are used
             if report.cleared:
                 end_reason = "cleared"
@@ -244,6 +249,6 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         attempts=len(rows), successes=sum(r["success"] for r in rows), end_reason=end_reason,
         wall_s=time.perf_counter() - t_start, reset_s=reset_s, pose_index=spec.pose_index,
         object=spec.object_name, scene_removed_while_settling=cell.scene.manifest.removed,
-        video=recorder.path if recorder is not None and recorder.path else None,
+        video=recorder.path if recorder is not None and recorder.path else None, started_at=started_at,
     )
     return rows, trial.to_dict()

@@ -130,7 +130,8 @@ class TrialRecord(_Record):
     ``end_reason``: why a done trial ended ("cleared", "max_attempts", "no_grasp",
     "consecutive_failures"); ``reset_s``: wall-clock seconds of the scene build;
     ``scene_removed_while_settling``: objects the scene builder dropped before the first attempt;
-    ``video`` (path or None), ``video_frames``, ``video_render_s``: the trial's video, when recorded.
+    ``video`` (path or None), ``video_frames``, ``video_render_s``: the trial's video, when recorded;
+    ``started_at``: when the trial started (epoch seconds; where a run's start-up ends).
     """
 
     REQUIRED: ClassVar[tuple] = TRIAL_REQUIRED
@@ -157,6 +158,7 @@ class TrialRecord(_Record):
     video: str | None = UNSET
     video_frames: int = UNSET
     video_render_s: float = UNSET
+    started_at: float = UNSET   # wall-clock time the trial started (seconds since the epoch, time.time())
 
     @classmethod
     def error_row(cls, spec, message: str, retries: int, kind: str) -> "TrialRecord":

@@ -23,7 +23,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sbgrasp.trials.backends import Job, run_local, run_ray
+from sbgrasp.trials.backends import Job, LocalPool, run_local, run_ray
 from sbgrasp.trials.protocol import Protocol, trial_list
 from sbgrasp.trials.records import TrialRecord
 from sbgrasp.trials.results import ResultsWriter, finished_trials, load_config, prepare_resume
@@ -78,8 +78,6 @@ def environment_config(protocol: Protocol) -> dict:
 def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     """Run (or resume) a protocol with a detector; returns the summary dict."""
     from sbgrasp.catalogue import load_catalogue
-    from sbgrasp.trials.report import write_report
-    from sbgrasp.trials.summary import write_summary
 
     out = Path(options.out_dir)
     _check_options(options)
@@ -88,11 +86,42 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     specs = trial_list(protocol, catalogue, options.limit)
     if not specs:
         raise ValueError("the protocol yields no trials")
+    job = Job(protocol=protocol.to_dict(), detector=detector, detector_kwargs=options.detector_kwargs,
+              video=options.video, video_dir=str(out / "videos"), attribute_failures=options.attribute_failures,
+              save_observations=str(options.save_observations) if options.save_observations else None)
+    done_before = _finished_before(out, options)
+    n_todo = sum(1 for s in specs if s.index not in done_before)
+    pool = None
+    if options.backend == "local" and n_todo and os.environ.get("SBGRASP_INLINE") != "1":
+        # the workers start now: their start-up overlaps the detector load and the checks below
+        pool = LocalPool(job, min(options.workers, n_todo))
+    try:
+        return _run(protocol, detector, options, out, specs, job, pool)
+    finally:
+        if pool is not None:
+            pool.close()
+
+
+def _finished_before(out: Path, options: RunOptions) -> set:
+    """The trials a resume will not run again (a guess for sizing the pool; the resume decides)."""
+    if not options.resume or not (out / "trials.jsonl").exists():
+        return set()
+    try:
+        return finished_trials(out, include_errors=not options.retry_errors)
+    except Exception:  # noqa: BLE001 - a malformed file is reported by the resume itself
+        return set()
+
+
+def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, specs: list, job: Job,
+         pool: "LocalPool | None") -> dict:
     from sbgrasp import __version__
     from sbgrasp.detectors.registry import load_detector
+    from sbgrasp.trials.report import write_report
+    from sbgrasp.trials.summary import write_summary
 
     det = load_detector(detector, **options.detector_kwargs)  # fail fast on a bad detector spec
     privileged = bool(getattr(det, "privileged", False))
+    job.privileged = privileged
     detector_config = {"name": detector, "kwargs": options.detector_kwargs, "privileged": privileged}
     inner = getattr(det, "inner", det)
     if hasattr(inner, "config_dict"):  # a remote detector: its address, options and handshake
@@ -103,7 +132,7 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     config = {
         "protocol": protocol.to_dict(),
         "detector": detector_config,
-        "env": environment_config(protocol),
+        "env": None,
         "trials_requested": len(specs),
         "sbgrasp_version": __version__,
         "python": sys.version.split()[0],
@@ -147,13 +176,20 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
             if "remote" in detector_config:  # the handshake of the server this part of the run used
                 old["detector"].setdefault("remote_resumed", []).append(detector_config["remote"])
             config = old
+    todo = [s for s in specs if s.index not in done]
+    if not config.get("env"):  # a new run: every setting its trials run with
+        if pool is not None and todo:
+            ready = pool.wait_ready()
+            config["env"] = ready["env"]
+            config["startup_s"] = _startup_report(pool, ready)
+        else:
+            config["env"] = environment_config(protocol)
     writer = ResultsWriter(out)
     writer.write_config(config)
-    todo = [s for s in specs if s.index not in done]
-    job = Job(protocol=protocol.to_dict(), detector=detector, detector_kwargs=options.detector_kwargs,
-              video=options.video, video_dir=str(out / "videos"), attribute_failures=options.attribute_failures,
-              save_observations=str(options.save_observations) if options.save_observations else None,
-              privileged=privileged)
+    if pool is not None and not todo:
+        pool.close()
+    if todo:
+        _prewarm_summary_imports()
     progress = _Progress(len(specs), len(specs) - len(todo), protocol.kind, enabled=options.progress,
                          finished=finished_counts(out) if done else None)
 
@@ -188,7 +224,8 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
                 run_ray(job, todo, options.workers, on_attempt, on_trial_seen, on_error, address=options.ray_address,
                         should_stop=should_stop)
             elif options.backend == "local":
-                run_local(job, todo, options.workers, on_attempt, on_trial_seen, on_error, should_stop=should_stop)
+                run_local(job, todo, options.workers, on_attempt, on_trial_seen, on_error, should_stop=should_stop,
+                          pool=pool, extras={"privileged": privileged})
             else:
                 raise ValueError(f"backend must be 'local' or 'ray', got {options.backend!r}")
     finally:
@@ -206,6 +243,29 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
                          "finishes the run once the detector works again", summary, stopped["trial"], unstarted,
                          reason)
     return summary
+
+
+def _startup_report(pool: "LocalPool", ready: dict) -> dict:
+    """Where the run's start-up went, as the first ready worker saw it (seconds): its process start
+    (interpreter and imports up to the worker's entry), its detector load and its environment
+    (renderer context, assets), and the pool's start to that worker's "ready"."""
+    t = dict(ready.get("timings_s") or {})
+    t["pool_start_to_ready"] = float(ready.get("ready_at", pool.started_at)) - pool.started_at
+    return {k: (None if v is None else round(float(v), 4)) for k, v in t.items()}
+
+
+def _prewarm_summary_imports() -> None:
+    """Import what the summary needs (scipy.stats: about a second) in a background thread while the
+    trials run in the workers, so that it is not paid after the last trial."""
+    import threading
+
+    def _load():
+        try:
+            import scipy.stats  # noqa: F401
+        except Exception:  # noqa: BLE001 - the summary will raise the real error
+            pass
+
+    threading.Thread(target=_load, name="sbgrasp-prewarm", daemon=True).start()
 
 
 def _check_same_remote(out: Path, old: dict | None, new: dict | None) -> None:
