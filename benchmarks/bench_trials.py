@@ -1,62 +1,108 @@
-"""Trial throughput: trials per minute per core for both protocols, where the time goes
-(physics, rendering, detection, motion), the speed-up from 1 to 2 workers, and what videos cost.
+"""Trial throughput as a user sees it: the start-up of a run and where it goes, the speed-up from
+1 to 2 workers on a 20-trial run, clutter throughput, and what videos cost.
 
-Run: python benchmarks/bench_trials.py [--detector antipodal] [--trials 8] [--scenes 2]
-Goal (README): at least 1.8x from 1 to 2 workers on 2 cores; video rendering cheaper than the trial.
+Every run is the command line in a fresh process (``python -m sbgrasp.cli trials ...``), timed
+from the launch. Start-up = launch to the first trial's start (``started_at`` in trials.jsonl);
+its parts come from the run's config.json (``startup_s``: the first worker's process start,
+detector load and environment build) and the launch-to-pool-start of the runner itself.
+
+Run: python benchmarks/bench_trials.py [--detector antipodal] [--trials 20] [--pairs 1] [--scenes 2] [--json OUT]
+Goals (README, "Speed"): start-up <= 1.5 s; 2 workers >= 1.8x over 1 on the 20-trial isolated
+run (both measured in this one benchmark run); video rendering cheaper than the trial.
+Run it on an otherwise idle machine with at least 2 cores.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
-from sbgrasp.trials.protocol import resolve_protocol
-from sbgrasp.trials.results import load_run
-from sbgrasp.trials.runner import RunOptions, run_trials
+
+def cli_run(kind: str, detector: str, workers: int, trials: int | None = None, scenes: int | None = None,
+            video: str = "none", extra: list[str] | None = None) -> dict:
+    """One ``sbgrasp trials`` run in a fresh process: wall time, start-up and its parts."""
+    out = Path(tempfile.mkdtemp(prefix="sbgrasp_bench_")) / "run"
+    cmd = [sys.executable, "-m", "sbgrasp.cli", "trials", kind, "--detector", detector, "--workers", str(workers),
+           "--out", str(out), "--no-report", "--video", video]
+    if trials is not None:
+        cmd += ["--trials", str(trials)]
+    if scenes is not None:
+        cmd += ["--scenes", str(scenes)]
+    cmd += extra or []
+    env = {**os.environ, "SBGRASP_PROGRESS": "0"}
+    t0 = time.time()
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    wall = time.time() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.strip().splitlines()[-1:]}")
+    cfg = json.loads((out / "config.json").read_text())
+    rows = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines() if line.strip()]
+    attempts = [json.loads(line) for line in (out / "attempts.jsonl").read_text().splitlines() if line.strip()]
+    first = min(r["started_at"] for r in rows)
+    last_end = max(r["started_at"] + r["wall_s"] for r in rows)
+    busy = [sum(r["wall_s"] for r in rows if r.get("worker_pid") == pid) for pid in {r.get("worker_pid") for r in rows}]
+    return {"kind": kind, "workers": workers, "trials": len(rows), "wall_s": wall,
+            "startup_s": first - t0, "startup_parts_s": cfg.get("startup_s", {}),
+            "after_last_trial_s": wall - (last_end - t0), "trial_wall_s": sum(r["wall_s"] for r in rows),
+            "detect_s": sum(float(a["timings_s"].get("detect", 0.0)) for a in attempts),
+            "video_render_s": sum(float(r.get("video_render_s") or 0.0) for r in rows),
+            "successes": sum(r["successes"] for r in rows), "attempts": len(attempts),
+            "worker_busy_s": sorted(busy)}
 
 
-def _run(proto, detector, workers, video="none", limit=None):
-    out = Path(tempfile.mkdtemp()) / "run"
-    t0 = time.perf_counter()
-    summary = run_trials(proto, detector, RunOptions(out_dir=str(out), workers=workers, limit=limit,
-                                                     video=video, progress=False, report=False))
-    wall = time.perf_counter() - t0
-    run = load_run(out)
-    phases: dict[str, float] = {}
-    for a in run.attempts:
-        for k, v in (a.get("timings_s") or {}).items():
-            phases[k] = phases.get(k, 0.0) + float(v)
-    total = sum(phases.values()) or 1.0
-    video_s = sum(float(t.get("video_render_s") or 0.0) for t in run.trials)
-    trial_s = sum(float(t.get("wall_s") or 0.0) for t in run.trials)
-    return {"workers": workers, "trials": len(run.trials), "wall_s": wall,
-            "trials_per_min": 60 * len(run.trials) / wall, "trials_per_min_per_core": 60 * len(run.trials) / wall / workers,
-            "sr": summary["sr"], "scr": summary.get("scr"),
-            "phase_share": {k: v / total for k, v in sorted(phases.items(), key=lambda kv: -kv[1])},
-            "video_render_s": video_s, "trial_wall_s": trial_s}
+def _show(name: str, r: dict) -> None:
+    parts = r["startup_parts_s"]
+    print(f"{name}: {r['trials']} trials on {r['workers']} worker(s): wall {r['wall_s']:.2f} s, start-up "
+          f"{r['startup_s']:.2f} s (worker process {parts.get('process_start')} s, detector {parts.get('detector')} s, "
+          f"environment {parts.get('env')} s; pool start to ready {parts.get('pool_start_to_ready')} s), "
+          f"after the last trial {r['after_last_trial_s']:.2f} s, trials {r['trial_wall_s']:.2f} s "
+          f"(detector {r['detect_s']:.2f} s), busy per worker {[round(b, 2) for b in r['worker_busy_s']]} s, "
+          f"SR {r['successes']}/{r['attempts']}")
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--detector", default="antipodal")
-    ap.add_argument("--trials", type=int, default=8)
-    ap.add_argument("--scenes", type=int, default=2)
+    ap.add_argument("--trials", type=int, default=20, help="isolated trials of the 1- vs 2-worker runs")
+    ap.add_argument("--pairs", type=int, default=1, help="1- and 2-worker runs, back to back, this many times")
+    ap.add_argument("--scenes", type=int, default=2, help="clutter scenes (0: skip)")
+    ap.add_argument("--video-trials", type=int, default=4, help="isolated trials with videos (0: skip)")
     ap.add_argument("--json")
     args = ap.parse_args()
-    iso = resolve_protocol("isolated")
-    clu = resolve_protocol("clutter").with_overrides(scenes=args.scenes)
-    out = {}
-    for name, proto, limit in (("isolated", iso, args.trials), ("clutter", clu, None)):
-        one = _run(proto, args.detector, 1, limit=limit)
-        two = _run(proto, args.detector, 2, limit=limit)
-        out[name] = {"1_worker": one, "2_workers": two, "speedup_1_to_2": one["wall_s"] / two["wall_s"]}
-    vid = _run(iso, args.detector, 1, video="all", limit=args.trials)
-    out["video"] = {"render_s": vid["video_render_s"], "trial_wall_s": vid["trial_wall_s"],
-                    "video_share_of_trial": vid["video_render_s"] / max(vid["trial_wall_s"], 1e-9)}
-    print(json.dumps(out, indent=1))
+    out: dict = {}
+    start = cli_run("isolated", args.detector, 1, trials=1)
+    _show("start-up (1 trial)", start)
+    out["startup"] = start
+    pairs = []
+    for k in range(args.pairs):  # back to back, so that both runs of a pair see the same machine
+        one = cli_run("isolated", args.detector, 1, trials=args.trials)
+        two = cli_run("isolated", args.detector, 2, trials=args.trials)
+        _show(f"isolated, 1 worker (pair {k + 1})", one)
+        _show(f"isolated, 2 workers (pair {k + 1})", two)
+        pairs.append({"1_worker": one, "2_workers": two, "speedup_1_to_2": one["wall_s"] / two["wall_s"]})
+    ratios = sorted(p["speedup_1_to_2"] for p in pairs)
+    out["isolated"] = {"pairs": pairs, "speedup_1_to_2": ratios[len(ratios) // 2]}
+    print(f"speed-up 1 -> 2 workers on {args.trials} trials: " + ", ".join(f"x{r:.2f}" for r in ratios)
+          + f" (median x{out['isolated']['speedup_1_to_2']:.2f}; goal >= 1.8)")
+    if args.scenes > 0:
+        c1 = cli_run("clutter", args.detector, 1, scenes=args.scenes)
+        _show("clutter, 1 worker", c1)
+        out["clutter"] = {"1_worker": c1}
+    if args.video_trials > 0:
+        vid = cli_run("isolated", args.detector, 1, trials=args.video_trials, video="all")
+        out["video"] = {"render_s": vid["video_render_s"], "trial_wall_s": vid["trial_wall_s"],
+                        "video_share_of_trial": vid["video_render_s"] / max(vid["trial_wall_s"], 1e-9)}
+        print(f"video: {vid['video_render_s']:.2f} s rendering in {vid['trial_wall_s']:.2f} s of trials "
+              f"({out['video']['video_share_of_trial']:.0%})")
+    print(f"start-up before the first trial: {start['startup_s']:.2f} s (goal <= 1.5 s)")
+    print(json.dumps({k: (v if k != "startup" else {"startup_s": v["startup_s"], **v["startup_parts_s"]})
+                      for k, v in out.items() if k in ("startup",)}, indent=1))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
 

@@ -150,11 +150,17 @@ class Cell:
         self.reset_robot()
 
     def _warm_renderer(self, frames: int = 1) -> None:
-        """The EGL plugin's first two images of a client lack the shadows that later ones have
-        (measured): render them here, once per World, so every observation is rendered alike."""
+        """The EGL plugin's first two images of a client differ in colour from later ones
+        (measured): render them here, once per World, so every observation is rendered alike.
+        Thumbnails do it as well as full frames, a little faster (the cost is the context's
+        first draws, not the pixels); ``tests/test_renderer_warmup.py`` checks the result."""
         if self.camera.renderer == "egl":
+            pb = self.world.pb
             for _ in range(frames):
-                self.camera.render_clean()
+                pb.getCameraImage(16, 9, viewMatrix=self.camera.view_matrix,
+                                  projectionMatrix=self.camera.projection_matrix,
+                                  renderer=pb.ER_BULLET_HARDWARE_OPENGL, flags=pb.ER_NO_SEGMENTATION_MASK,
+                                  shadow=0)
 
     def _solve_fixed(self, position: np.ndarray, yaw: float) -> np.ndarray:
         T = np.eye(4)

@@ -31,19 +31,28 @@ def _correlate_symmetric(image: np.ndarray, weights: np.ndarray, axis: int) -> n
     """
     r = (len(weights) - 1) // 2
     n = image.shape[axis]
-    # "symmetric" extension by r px on both sides (also for r >= n: period 2n)
-    k = np.arange(-r, n + r) % (2 * n)
-    k = np.where(k >= n, 2 * n - 1 - k, k)
-    x = np.moveaxis(np.take(image, k, axis=axis).astype(np.float64), axis, 0)
+    if r < n:
+        pad = [(0, 0)] * image.ndim
+        pad[axis] = (r, r)
+        x = np.pad(image.astype(np.float64), pad, mode="symmetric")
+    else:  # the extension wraps more than once: period 2n
+        k = np.arange(-r, n + r) % (2 * n)
+        k = np.where(k >= n, 2 * n - 1 - k, k)
+        x = np.take(image, k, axis=axis).astype(np.float64)
 
-    acc = x[r : r + n] * weights[r]
+    def window(start: int) -> tuple:
+        index = [slice(None)] * image.ndim
+        index[axis] = slice(start, start + n)
+        return tuple(index)
+
+    acc = x[window(r)] * weights[r]
     tmp = np.empty_like(acc)
     for j in range(r, 0, -1):
         # acc += (x[i-j] + x[i+j]) * fw[-j], fw[-j] = weights[r - j] (scipy passes the kernel reversed)
-        np.add(x[r - j : r - j + n], x[r + j : r + j + n], out=tmp)
+        np.add(x[window(r - j)], x[window(r + j)], out=tmp)
         tmp *= weights[r - j]
         acc += tmp
-    return np.moveaxis(acc, 0, axis).astype(image.dtype)
+    return acc.astype(image.dtype)
 
 
 def gaussian_filter_reflect(image: np.ndarray, sigma: float, truncate: float = 4.0) -> np.ndarray:

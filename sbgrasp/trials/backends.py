@@ -148,6 +148,17 @@ class _TrialWorker:
         if torch is not None:
             torch.set_num_threads(job.threads_per_worker)
 
+    def detector_info(self) -> dict:
+        """What the runner records about the detector: ``loaded`` (False when a remote server did
+        not answer at start-up), its ``privileged`` flag and, for a remote detector, ``remote``
+        (address, options, handshake)."""
+        det = self.detector.__dict__.get("_det")
+        if det is None:
+            return {"loaded": False}
+        inner = getattr(det, "inner", det)
+        return {"loaded": True, "privileged": bool(getattr(det, "privileged", False)),
+                "remote": inner.config_dict() if hasattr(inner, "config_dict") else None}
+
     def env_config(self) -> dict:
         """Every setting of this worker's environment (what ``config.json`` records as ``env``)."""
         cfg = self.env.unwrapped.config_dict()
@@ -182,7 +193,7 @@ def _worker_main(conn, job: Job, spawned_at: float = 0.0) -> None:
     entered = time.time()
     try:
         worker = _TrialWorker(job)
-        info = {"env": worker.env_config(), "pid": os.getpid(),
+        info = {"env": worker.env_config(), "detector": worker.detector_info(), "pid": os.getpid(),
                 "timings_s": {"process_start": entered - spawned_at if spawned_at else None, **worker.timings_s},
                 "ready_at": time.time()}
     except Exception:
@@ -226,9 +237,9 @@ class WorkerCrash(RuntimeError):
         self.detail = detail
 
 
-#: thread counts a worker process is started with when several share the machine (unless set
-#: already): one BLAS / OpenMP / llvmpipe thread each, so that N workers use N cores and do not
-#: oversubscribe them. Rendered images do not depend on LP_NUM_THREADS (checked bit for bit).
+#: thread counts a worker process is started with (unless set already): ``threads_per_worker``
+#: BLAS / OpenMP / llvmpipe threads each, so that N workers use N cores and leave the runner its
+#: own (no oversubscription). Rendered images do not depend on LP_NUM_THREADS (checked bit for bit).
 _POOLED_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS")
 
 
@@ -269,8 +280,7 @@ class LocalPool:
         self.ready_reports: list[dict] = []
         self.started_at = time.time()
         self.first_trial_at: float | None = None
-        pinned = {k: str(job.threads_per_worker) for k in _POOLED_THREAD_VARS} if workers > 1 else {}
-        self._child_env = pinned
+        self._child_env = {k: str(job.threads_per_worker) for k in _POOLED_THREAD_VARS}
         for _ in range(self.workers):
             self._spawn()
 
@@ -324,9 +334,12 @@ class LocalPool:
         return self.ready_reports[0]
 
     def run(self, specs: list[TrialSpec], on_attempt, on_trial, on_error, max_retries: int = 1,
-            should_stop: Callable[[], bool] | None = None, extras: dict | None = None) -> None:
+            should_stop: Callable[[], bool] | None = None, extras: dict | None = None,
+            on_released: Callable[[], None] | None = None) -> None:
         """Run ``specs`` on the pool; callbacks as for :func:`run_local`. ``extras`` travel with
-        every trial (``privileged``: the detector's flag as the runner found it)."""
+        every trial (``privileged``: the detector's flag as the runner found it). ``on_released()``
+        is called once, when the first worker has no trial left (a core is free from then on)."""
+        released = []
         pending = list(specs)
         retries: dict[int, int] = {}
         extras = dict(extras or {})
@@ -350,6 +363,9 @@ class LocalPool:
             else:
                 conn.send(None)
                 self._busy.pop(conn)
+                if on_released is not None and not released:
+                    released.append(True)
+                    on_released()
 
         idle, self._idle = self._idle, []
         for conn in idle:
@@ -409,7 +425,8 @@ class LocalPool:
 
 def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
               max_retries: int = 1, should_stop: Callable[[], bool] | None = None,
-              pool: LocalPool | None = None, extras: dict | None = None) -> None:
+              pool: LocalPool | None = None, extras: dict | None = None,
+              on_released: Callable[[], None] | None = None) -> None:
     """Run ``specs`` in ``workers`` processes (spawned, so each has its own simulator; one worker
     is still a separate process, so a segfault cannot take the runner down).
 
@@ -417,7 +434,8 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
     ``on_trial(row)``, ``on_error(spec, message, retries, kind)`` (the final failure of a trial;
     ``kind`` in :data:`ERROR_KINDS`). Attempt rows of a trial that later fails are discarded by
     the caller (the trial row is what makes a trial count). ``should_stop``: see the module docstring.
-    ``pool``: workers started earlier (:class:`LocalPool`; closed here). ``SBGRASP_INLINE=1``
+    ``pool``: workers started earlier (:class:`LocalPool`; closed here); ``on_released``: see
+    :meth:`LocalPool.run`. ``SBGRASP_INLINE=1``
     runs the trials in this process instead (tests).
     """
     if pool is None and os.environ.get("SBGRASP_INLINE") == "1":
@@ -426,7 +444,7 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
     pool = pool or LocalPool(job, max(1, min(workers, len(specs))))
     try:
         pool.run(specs, on_attempt, on_trial, on_error, max_retries=max_retries, should_stop=should_stop,
-                 extras=extras)
+                 extras=extras, on_released=on_released)
     finally:
         pool.close()
 

@@ -20,6 +20,7 @@ executed before plans were kept), which keeps every outcome as it was.
 from __future__ import annotations
 
 import dataclasses
+import os
 import time
 
 import numpy as np
@@ -250,5 +251,6 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         wall_s=time.perf_counter() - t_start, reset_s=reset_s, pose_index=spec.pose_index,
         object=spec.object_name, scene_removed_while_settling=cell.scene.manifest.removed,
         video=recorder.path if recorder is not None and recorder.path else None, started_at=started_at,
+        worker_pid=os.getpid(),
     )
     return rows, trial.to_dict()

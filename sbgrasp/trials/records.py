@@ -131,7 +131,8 @@ class TrialRecord(_Record):
     "consecutive_failures"); ``reset_s``: wall-clock seconds of the scene build;
     ``scene_removed_while_settling``: objects the scene builder dropped before the first attempt;
     ``video`` (path or None), ``video_frames``, ``video_render_s``: the trial's video, when recorded;
-    ``started_at``: when the trial started (epoch seconds; where a run's start-up ends).
+    ``started_at``: when the trial started (epoch seconds; where a run's start-up ends);
+    ``worker_pid``: the process that ran it.
     """
 
     REQUIRED: ClassVar[tuple] = TRIAL_REQUIRED
@@ -159,6 +160,7 @@ class TrialRecord(_Record):
     video_frames: int = UNSET
     video_render_s: float = UNSET
     started_at: float = UNSET   # wall-clock time the trial started (seconds since the epoch, time.time())
+    worker_pid: int = UNSET     # the process that ran it (load balance across workers)
 
     @classmethod
     def error_row(cls, spec, message: str, retries: int, kind: str) -> "TrialRecord":

@@ -23,7 +23,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from sbgrasp.trials.backends import Job, LocalPool, run_local, run_ray
+from sbgrasp.trials.backends import Job, LocalPool, WorkerCrash, run_local, run_ray
 from sbgrasp.trials.protocol import Protocol, trial_list
 from sbgrasp.trials.records import TrialRecord
 from sbgrasp.trials.results import ResultsWriter, finished_trials, load_config, prepare_resume
@@ -119,16 +119,31 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
     from sbgrasp.trials.report import write_report
     from sbgrasp.trials.summary import write_summary
 
-    det = load_detector(detector, **options.detector_kwargs)  # fail fast on a bad detector spec
-    privileged = bool(getattr(det, "privileged", False))
+    ready = None
+    if pool is not None:
+        # the first worker's report: its detector and environment (this process loads neither)
+        try:
+            ready = pool.wait_ready()
+        except WorkerCrash:
+            load_detector(detector, **options.detector_kwargs)  # a bad detector spec: its own error, at once
+            raise
+    info = (ready or {}).get("detector") or {}
+    if info.get("loaded"):
+        privileged = bool(info.get("privileged"))
+        detector_config = {"name": detector, "kwargs": options.detector_kwargs, "privileged": privileged}
+        if info.get("remote"):
+            detector_config["remote"] = info["remote"]
+    else:
+        det = load_detector(detector, **options.detector_kwargs)  # fail fast on a bad detector spec
+        privileged = bool(getattr(det, "privileged", False))
+        detector_config = {"name": detector, "kwargs": options.detector_kwargs, "privileged": privileged}
+        inner = getattr(det, "inner", det)
+        if hasattr(inner, "config_dict"):  # a remote detector: its address, options and handshake
+            detector_config["remote"] = inner.config_dict()
+        if "remote" in detector_config:  # the workers open their own connections; this one would sit idle
+            inner.close()
+        del det, inner
     job.privileged = privileged
-    detector_config = {"name": detector, "kwargs": options.detector_kwargs, "privileged": privileged}
-    inner = getattr(det, "inner", det)
-    if hasattr(inner, "config_dict"):  # a remote detector: its address, options and handshake
-        detector_config["remote"] = inner.config_dict()
-    if "remote" in detector_config:  # the workers open their own connections; this one would sit idle
-        inner.close()
-    del det, inner
     config = {
         "protocol": protocol.to_dict(),
         "detector": detector_config,
@@ -178,8 +193,7 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
             config = old
     todo = [s for s in specs if s.index not in done]
     if not config.get("env"):  # a new run: every setting its trials run with
-        if pool is not None and todo:
-            ready = pool.wait_ready()
+        if ready is not None and todo:
             config["env"] = ready["env"]
             config["startup_s"] = _startup_report(pool, ready)
         else:
@@ -188,8 +202,9 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
     writer.write_config(config)
     if pool is not None and not todo:
         pool.close()
-    if todo:
-        _prewarm_summary_imports()
+    spare_core = (os.cpu_count() or 1) > (pool.workers if pool is not None else 1)
+    if todo and spare_core:
+        _prewarm_summary_imports()  # on a core the workers leave free
     progress = _Progress(len(specs), len(specs) - len(todo), protocol.kind, enabled=options.progress,
                          finished=finished_counts(out) if done else None)
 
@@ -225,7 +240,8 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
                         should_stop=should_stop)
             elif options.backend == "local":
                 run_local(job, todo, options.workers, on_attempt, on_trial_seen, on_error, should_stop=should_stop,
-                          pool=pool, extras={"privileged": privileged})
+                          pool=pool, extras={"privileged": privileged},
+                          on_released=None if spare_core else _prewarm_summary_imports)
             else:
                 raise ValueError(f"backend must be 'local' or 'ray', got {options.backend!r}")
     finally:
