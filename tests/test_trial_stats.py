@@ -192,28 +192,43 @@ def test_two_proportion_test_z():
         two_proportion_test(1, 2, 1, 2, method="bogus")
 
 
-def test_paired_ratio_permutation_exact_small_case():
-    from sbgrasp.trials.stats import paired_ratio_permutation_p
+def test_paired_bootstrap_ratio_one_sided():
+    from sbgrasp.trials.stats import paired_bootstrap_ratio
 
-    # 3 scenes, B worse on every one: only the observed labelling (and none other) is as low -> 1/8
-    p = paired_ratio_permutation_p([4, 4, 4], [5, 5, 5], [1, 1, 1], [5, 5, 5], "less")
-    assert p == pytest.approx(1 / 8)
-    assert paired_ratio_permutation_p([4, 4, 4], [5, 5, 5], [1, 1, 1], [5, 5, 5], "greater") == 1.0
+    # B worse on every scene: no resample has B >= A
+    diff, lo, hi, p = paired_bootstrap_ratio([4, 4, 4, 4], [5, 5, 5, 5], [1, 1, 1, 1], [5, 5, 5, 5],
+                                             alternative="less")
+    assert diff == pytest.approx(-0.6) and p == 0.0 and hi < 0
+    assert paired_bootstrap_ratio([4] * 4, [5] * 4, [1] * 4, [5] * 4, alternative="greater")[3] == 1.0
     # identical runs: no evidence either way
-    assert paired_ratio_permutation_p([2, 3], [4, 4], [2, 3], [4, 4], "less") == 1.0
+    assert paired_bootstrap_ratio([2, 3], [4, 4], [2, 3], [4, 4], alternative="less")[3] == 1.0
+    # the one-sided p and the interval come from the same resamples: p < 0.025 <=> upper bound < 0
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        den = rng.integers(3, 9, size=12)
+        a, b = rng.binomial(den, 0.6), rng.binomial(den, 0.45)
+        _, lo, hi, p = paired_bootstrap_ratio(a, den, b, den, alternative="less")
+        two = paired_bootstrap_ratio(a, den, b, den)[3]
+        assert (hi < 0) == (two < 0.05)
+        assert p <= two
     with pytest.raises(ValueError):
-        paired_ratio_permutation_p([1], [2], [1, 2], [2, 2])
+        paired_bootstrap_ratio([1], [2], [1, 2], [2, 2])
+    with pytest.raises(ValueError):
+        paired_bootstrap_ratio([1], [2], [1], [2], alternative="sideways")
 
 
-def test_paired_ratio_permutation_is_calibrated_under_the_null():
-    from sbgrasp.trials.stats import paired_ratio_permutation_p
+def test_paired_bootstrap_ratio_one_sided_is_calibrated_under_the_null():
+    """With 10 scenes (the size of the ci suite's clutter figures) an unchanged detector is judged
+    worse at alpha 0.05 about 5 % of the time, not much more (bootstraps of few units can be liberal)."""
+    from sbgrasp.trials.stats import paired_bootstrap_ratio
 
     rng = np.random.default_rng(3)
     ps = []
-    for _ in range(200):
+    for _ in range(300):
         den = rng.integers(3, 9, size=10)
         rate = rng.uniform(0.2, 0.9, size=10)  # scenes differ, the runs do not
-        ps.append(paired_ratio_permutation_p(rng.binomial(den, rate), den, rng.binomial(den, rate), den, "less"))
+        ps.append(paired_bootstrap_ratio(rng.binomial(den, rate), den, rng.binomial(den, rate), den,
+                                         n_boot=2000, alternative="less")[3])
     assert 0.02 <= np.mean(np.array(ps) < 0.05) <= 0.10
 
 

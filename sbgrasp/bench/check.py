@@ -2,9 +2,10 @@
 
 Quality: a drop in SR or SCR fails only when it is statistically significant at the suite's
 sample size: isolated SR is paired trial by trial (same seeds) with a one-sided exact McNemar
-test; clutter SR and SCR are paired scene by scene (same seeds) with a one-sided permutation
-test of the pooled ratio that swaps the two runs within scenes (attempts of one scene are not
-independent, so pooled tests such as Fisher's overstate the evidence); AP, AP_S, AP_M and AP_L
+test; clutter SR and SCR are paired scene by scene (same seeds) with the one paired per-scene
+test used everywhere (``sbgrasp compare``, the Table 3 scripts): a paired bootstrap of the pooled
+ratio over scenes, here its one-sided p-value (attempts of one scene are not independent, so
+pooled tests such as Fisher's overstate the evidence); AP, AP_S, AP_M and AP_L
 are paired frame by frame (same test frames) with a one-sided sign-flip permutation test. The
 suite's p-values are adjusted together with Holm's method, so the chance that an unchanged
 detector fails any test of the suite stays below ``alpha`` (the ``ci`` suite runs about 30).
@@ -21,7 +22,7 @@ from pathlib import Path
 from sbgrasp.trials.stats import (
     holm_adjust,
     mcnemar_one_sided,
-    paired_ratio_permutation_p,
+    paired_bootstrap_ratio,
     sign_flip_p,
     two_proportion_test,
 )
@@ -76,10 +77,11 @@ def check_quality(ref: dict, new: dict, alpha: float) -> list[Verdict]:
             scenes = _paired_scenes(rq, nq)
             if scenes is not None:
                 r, n = scenes
-                p = paired_ratio_permutation_p([t["successes"] for t in r], [t["attempts"] for t in r],
-                                               [t["successes"] for t in n], [t["attempts"] for t in n], "less")
+                p = paired_bootstrap_ratio([t["successes"] for t in r], [t["attempts"] for t in r],
+                                           [t["successes"] for t in n], [t["attempts"] for t in n],
+                                           alternative="less")[3]
                 note = (f"{nq['successes']}/{nq['attempts']} vs {rq['successes']}/{rq['attempts']}, paired on "
-                        f"{len(r)} scenes (scene-swap permutation, one-sided)")
+                        f"{len(r)} scenes (paired bootstrap over scenes, one-sided)")
             else:  # no common scenes (a reference from another protocol): unpaired, pooled
                 p = two_proportion_test(rq["successes"], rq["attempts"], nq["successes"], nq["attempts"], "less")
                 note = f"{nq['successes']}/{nq['attempts']} vs {rq['successes']}/{rq['attempts']} (unpaired Fisher, one-sided)"
@@ -88,9 +90,9 @@ def check_quality(ref: dict, new: dict, alpha: float) -> list[Verdict]:
             scenes = _paired_scenes(rq, nq)
             if scenes is not None:
                 r, n = scenes
-                p = paired_ratio_permutation_p([t["removed"] for t in r], [t["placed"] for t in r],
-                                               [t["removed"] for t in n], [t["placed"] for t in n], "less")
-                how = f"paired on {len(r)} scenes (scene-swap permutation, one-sided)"
+                p = paired_bootstrap_ratio([t["removed"] for t in r], [t["placed"] for t in r],
+                                           [t["removed"] for t in n], [t["placed"] for t in n], alternative="less")[3]
+                how = f"paired on {len(r)} scenes (paired bootstrap over scenes, one-sided)"
             else:
                 p = two_proportion_test(rq["objects_removed"], rq["objects_placed"], nq.get("objects_removed", 0),
                                         nq.get("objects_placed", 0), "less")

@@ -2,8 +2,8 @@
 
 scipy provides what it has (Wilson interval and exact binomial / McNemar tests through
 ``binomtest``, Fisher's test, sign-flip permutation tests through ``permutation_test``); this
-module adds what it lacks: paired bootstraps of pooled ratios over clusters (scenes), the
-paired scene-swap permutation test of a pooled ratio, and Holm's step-down adjustment.
+module adds what it lacks: paired bootstraps of pooled ratios over clusters (scenes; the one
+paired per-scene test of clutter SR / SCR everywhere) and Holm's step-down adjustment.
 A bootstrap interval and its p-value always come from the same resamples (percentile method).
 
 Conventions: a *difference* is always ``B - A`` (B is the run being judged
@@ -33,7 +33,6 @@ __all__ = [
     "mcnemar_one_sided",
     "mcnemar_exact_ci",
     "sign_flip_p",
-    "paired_ratio_permutation_p",
     "holm_adjust",
 ]
 
@@ -134,43 +133,6 @@ def sign_flip_p(diffs, alternative: str = "less", n_resamples: int = 20000, seed
     return float(min(1.0, res.pvalue))
 
 
-def paired_ratio_permutation_p(num_a, den_a, num_b, den_b, alternative: str = "less",
-                               n_resamples: int = 20000, seed: int = 0) -> float:
-    """Paired permutation test of a pooled ratio (SR = successes / attempts, SCR = removed / placed)
-    over units seen by both runs (clutter scenes): under H0 the two runs of a scene are
-    exchangeable, so the labels are swapped scene by scene and ``sum(num_b)/sum(den_b) -
-    sum(num_a)/sum(den_a)`` recomputed. Exact up to 2^14 swap patterns, else seeded draws.
-    Respects that attempts within a scene depend on each other (pooled tests do not)."""
-    na, da, nb, db = (np.asarray(x, dtype=np.float64) for x in (num_a, den_a, num_b, den_b))
-    if not (na.shape == da.shape == nb.shape == db.shape) or na.ndim != 1:
-        raise ValueError("num_a, den_a, num_b, den_b must be 1-D arrays of the same length (one entry per unit)")
-    if alternative not in ("less", "greater", "two-sided"):
-        raise ValueError(f"alternative must be 'less', 'greater' or 'two-sided', got {alternative!r}")
-    n = na.size
-    if n == 0 or da.sum() == 0 or db.sum() == 0:
-        return 1.0
-    if n <= 14:
-        swap = ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1).astype(bool)
-    else:
-        swap = np.random.default_rng(seed).random((n_resamples, n)) < 0.5
-        swap[0] = False  # the observed labelling is one of the draws
-    def diff(sw):
-        a_num = np.where(sw, nb, na).sum(axis=-1)
-        a_den = np.where(sw, db, da).sum(axis=-1)
-        b_num = np.where(sw, na, nb).sum(axis=-1)
-        b_den = np.where(sw, da, db).sum(axis=-1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(b_den > 0, b_num / np.maximum(b_den, 1e-12), 0.0) - np.where(a_den > 0, a_num / np.maximum(a_den, 1e-12), 0.0)
-    observed = float(diff(np.zeros(n, dtype=bool)))
-    null = diff(swap)
-    eps = 1e-12
-    if alternative == "less":
-        return float(np.mean(null <= observed + eps))
-    if alternative == "greater":
-        return float(np.mean(null >= observed - eps))
-    return float(min(1.0, np.mean(np.abs(null) >= abs(observed) - eps)))
-
-
 def holm_adjust(pvalues) -> list[float]:
     """Holm's step-down adjusted p-values (family-wise error control for a suite of tests);
     None entries stay None and are not counted."""
@@ -201,10 +163,14 @@ def _percentile_ci(boot: np.ndarray, confidence: float) -> tuple[float, float]:
     return (float(lo), float(hi))
 
 
-def _percentile_p(boot: np.ndarray, observed: float) -> float:
-    """Two-sided bootstrap p-value for H0 "difference = 0", from the same resamples as the percentile
-    interval: twice the smaller share of resamples on either side of 0, so that the 95 % interval
-    excludes 0 exactly when p < 0.05 (the shift method used before could disagree with it)."""
+def _percentile_p(boot: np.ndarray, observed: float, alternative: str = "two-sided") -> float:
+    """Bootstrap p-value for H0 "difference = 0", from the same resamples as the percentile
+    interval. Two-sided: twice the smaller share of resamples on either side of 0, so that the 95 %
+    interval excludes 0 exactly when p < 0.05 (the shift method used before could disagree with
+    it); "less" (H1: B < A): the share of resamples >= 0, so that the one-sided 95 % upper bound is
+    below 0 exactly when p < 0.05; "greater": the share <= 0."""
+    if alternative not in ("two-sided", "less", "greater"):
+        raise ValueError(f"alternative must be 'two-sided', 'less' or 'greater', got {alternative!r}")
     boot = boot[np.isfinite(boot)]
     if boot.size == 0 or not math.isfinite(observed):
         return math.nan
@@ -212,6 +178,10 @@ def _percentile_p(boot: np.ndarray, observed: float) -> float:
         return 1.0
     below = np.count_nonzero(boot <= 0.0) / boot.size
     above = np.count_nonzero(boot >= 0.0) / boot.size
+    if alternative == "less":
+        return float(above)
+    if alternative == "greater":
+        return float(below)
     return float(min(1.0, 2.0 * min(below, above)))
 
 
@@ -283,21 +253,26 @@ def paired_bootstrap_ratio(
     n_boot: int = 10000,
     seed: int = 0,
     confidence: float = 0.95,
+    alternative: str = "two-sided",
 ) -> tuple[float, float, float, float]:
-    """Paired bootstrap of a difference of pooled ratios, ``sum(num_b)/sum(den_b) - sum(num_a)/sum(den_a)``.
+    """Paired bootstrap of a difference of pooled ratios, ``sum(num_b)/sum(den_b) - sum(num_a)/sum(den_a)``:
+    the one paired per-scene test of clutter SR / SCR (``sbgrasp compare``, the Table 3 scripts
+    and ``sbgrasp bench check`` all use it).
 
     Each unit (scene) has a numerator and denominator per run, e.g. SR pooled over
     scenes (successes / attempts) or SCR (objects removed / objects placed). Units
     are resampled with replacement, the same indices for both runs. Resamples
     whose pooled denominator is 0 in either run are dropped. Returns
-    ``(diff, ci_lo, ci_hi, p_two_sided)`` as :func:`paired_bootstrap`.
+    ``(diff, ci_lo, ci_hi, p)`` as :func:`paired_bootstrap`; ``alternative`` ("two-sided",
+    "less": H1 B < A, "greater") chooses the p-value (see :func:`_percentile_p`), the interval is
+    the two-sided percentile interval either way.
     """
     na, da, nb, db = _as_units(num_a, den_a, num_b, den_b)
     diff = float(_ratio_rows(nb, db) - _ratio_rows(na, da))
     idx = _resample_indices(na.size, n_boot, seed)
     boot = _ratio_rows(nb[idx], db[idx]) - _ratio_rows(na[idx], da[idx])
     lo, hi = _percentile_ci(boot, confidence)
-    return (diff, lo, hi, _percentile_p(boot, diff))
+    return (diff, lo, hi, _percentile_p(boot, diff, alternative))
 
 
 def bootstrap_ratio_ci(
