@@ -31,6 +31,7 @@ import time
 
 import numpy as np
 
+from sbgrasp.core.raycast import raycast_boxes
 from sbgrasp.detectors.base import DetectorInput
 from sbgrasp.detectors.remote import RemoteDetector
 from sbgrasp.detectors.remote_server import (
@@ -69,22 +70,7 @@ def observation(width: int = 640, height: int = 360, rgb: bool = False, seg: boo
     intr = CameraIntrinsics.d435_640x360().resized(width, height)
     T = look_at(*workspace_camera_pose())
     K = intr.K
-    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1) @ T[:3, :3].T
-    o = T[:3, 3]
-    ids = np.full((height, width), -1, dtype=np.int32)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(d[..., 2] < 0, -o[2] / d[..., 2], np.inf)
-        ids[np.isfinite(t)] = 0
-        for i, (c, h) in enumerate(BOXES):
-            c, h = np.asarray(c), np.asarray(h)
-            t1, t2 = (c - h - o) / d, (c + h - o) / d
-            tn = np.nanmax(np.minimum(t1, t2), axis=-1)
-            tf = np.nanmin(np.maximum(t1, t2), axis=-1)
-            hit = (tn <= tf) & (tn > 0) & (tn < t)
-            t = np.where(hit, tn, t)
-            ids[hit] = i + 1
-    depth = np.where(np.isfinite(t), t, 0.0).astype(np.float32)
+    depth, ids = raycast_boxes(K, width, height, T, BOXES)
     colour = None
     if rgb:
         colour = np.stack([(ids * 40 + 50) % 256] * 3, axis=-1).astype(np.uint8)

@@ -47,22 +47,13 @@ CLIENT_FILE = REPO / "sbgrasp" / "detectors" / "remote.py"
 def synthetic_input(width: int = 320, height: int = 180, trial: int = 3, attempt: int = 1,
                     rgb: bool = False) -> DetectorInput:
     """A ray-cast depth image of a 5 x 4 x 7 cm box on the table, seen by the default camera."""
+    from sbgrasp.core.raycast import raycast_boxes
     from sbgrasp.sim.camera import CameraIntrinsics, look_at, workspace_camera_pose
 
     intr = CameraIntrinsics.d435_640x360().resized(width, height)
     T = look_at(*workspace_camera_pose())
     K = intr.K
-    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1) @ T[:3, :3].T
-    o = T[:3, 3]
-    c, h = np.array([0.5, 0.0, 0.035]), np.array([0.025, 0.02, 0.035])
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(d[..., 2] < 0, -o[2] / d[..., 2], np.inf)
-        t1, t2 = (c - h - o) / d, (c + h - o) / d
-        tn = np.nanmax(np.minimum(t1, t2), axis=-1)
-        tf = np.nanmin(np.maximum(t1, t2), axis=-1)
-        t = np.where((tn <= tf) & (tn > 0) & (tn < t), tn, t)
-    depth = np.where(np.isfinite(t), t, 0.0).astype(np.float32)
+    depth, _ = raycast_boxes(K, width, height, T, [((0.5, 0.0, 0.035), (0.025, 0.02, 0.035))])
     extra = {}
     if rgb:
         extra = {"rgb": (np.arange(height * width * 3) % 251).astype(np.uint8).reshape(height, width, 3),
