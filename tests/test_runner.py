@@ -74,13 +74,38 @@ def _figures(summary):
 
 
 def test_same_summary_for_one_and_two_workers(tmp_path, gss):
-    proto = Protocol(name="test_clutter", kind="clutter", seed=3, scenes=2, num_objects=(3, 3), max_attempts=3)
+    """Scenes of different sizes: with 2 workers they are handed out largest first, with 1 in the
+    protocol's order; the figures are the same."""
+    from sbgrasp.sim.scenes import clutter_object_count
+    from sbgrasp.trials.protocol import trial_list
+
+    proto = Protocol(name="test_clutter", kind="clutter", seed=1, scenes=3, num_objects=(2, 3), max_attempts=2)
+    sizes = [clutter_object_count(s.seed, proto.num_objects) for s in trial_list(proto, None)]
+    assert len(set(sizes)) == 2 and sizes != sorted(sizes, reverse=True)  # the order changes with 2 workers
     s1 = run_trials(proto, "oracle", RunOptions(out_dir=str(tmp_path / "w1"), progress=False, workers=1,
                                                 report=False))
     s2 = run_trials(proto, "oracle", RunOptions(out_dir=str(tmp_path / "w2"), progress=False, workers=2,
                                                 report=False))
     assert _figures(s1) == _figures(s2)
-    assert s1["objects_placed"] == 6
+    assert s1["objects_placed"] == sum(sizes)
+
+
+def test_dispatch_order_hands_out_large_scenes_first():
+    from sbgrasp.sim.scenes import clutter_object_count
+    from sbgrasp.trials.protocol import trial_list
+    from sbgrasp.trials.runner import _dispatch_order
+
+    class Pool:
+        workers = 2
+
+    proto = Protocol(name="c", kind="clutter", seed=5, scenes=12, num_objects=(3, 6))
+    specs = trial_list(proto, None)
+    order = _dispatch_order(specs, proto, Pool())
+    sizes = [clutter_object_count(s.seed, proto.num_objects) for s in order]
+    assert sizes == sorted(sizes, reverse=True) and sorted(s.index for s in order) == list(range(12))
+    assert _dispatch_order(specs, proto, None) == specs  # one worker (or inline): the protocol's order
+    iso = _isolated(["a", "b"])
+    assert _dispatch_order(specs, iso, Pool()) == specs
 
 
 def test_crashing_detector_is_isolated_and_retried(tmp_path, gss):

@@ -118,3 +118,17 @@ def test_body_pose_is_the_mesh_frame_even_with_an_offset_centre_of_mass(tmp_path
         np.testing.assert_allclose(pos, (0.4, -0.1, 0.3), atol=1e-7)
         assert abs(abs(np.dot(quat, q)) - 1) < 1e-7  # pybullet stores float32-ish quaternions
         assert np.linalg.norm(w.body_com_position(body) - pos) > 0.02
+
+
+def test_clutter_object_count_predicts_the_scene(builder):
+    """The runner orders clutter scenes by their object count without building them."""
+    from sbgrasp.sim.scenes import clutter_object_count
+
+    cfg = SceneConfig(object_pool=POOL, num_objects=(2, 6))
+    counts = []
+    for seed in (3, 11, 12, 40):
+        scene = builder.build_clutter(seed, cfg)
+        placed = len(scene.objects) + len(scene.manifest.removed)
+        assert clutter_object_count(seed, cfg.num_objects) == placed
+        counts.append(placed)
+    assert len(set(counts)) > 1  # the seeds give different sizes: the check is not vacuous

@@ -157,6 +157,14 @@ def _random_quat(rng: np.random.Generator) -> np.ndarray:
     return q / np.linalg.norm(q)
 
 
+def clutter_object_count(seed: int, num_objects: tuple[int, int]) -> int:
+    """How many objects :meth:`SceneBuilder.build_clutter` places for scene ``seed`` (before the
+    settling prunes any): the first draw of the scene's generator. Cheap (no simulator): the
+    trial runner hands the larger scenes out first."""
+    lo, hi = num_objects
+    return int(np.random.default_rng(seed).integers(lo, hi + 1))
+
+
 class SceneBuilder:
     """Builds scenes in a cell. Objects of the previous scene are removed first."""
 
@@ -254,7 +262,7 @@ class SceneBuilder:
         for n in pool:
             self.catalogue.get(n)  # clear error for unknown names before anything is built
         lo, hi = cfg.num_objects
-        count = int(rng.integers(lo, hi + 1))
+        count = int(rng.integers(lo, hi + 1))  # == clutter_object_count(seed, cfg.num_objects)
         if count > len(pool):
             raise ValueError(f"scene needs {count} objects but the pool has only {len(pool)}")
         names = [pool[i] for i in rng.choice(len(pool), size=count, replace=False)]

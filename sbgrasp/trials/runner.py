@@ -191,7 +191,7 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
             if "remote" in detector_config:  # the handshake of the server this part of the run used
                 old["detector"].setdefault("remote_resumed", []).append(detector_config["remote"])
             config = old
-    todo = [s for s in specs if s.index not in done]
+    todo = _dispatch_order([s for s in specs if s.index not in done], protocol, pool)
     if not config.get("env"):  # a new run: every setting its trials run with
         if ready is not None and todo:
             config["env"] = ready["env"]
@@ -259,6 +259,18 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
                          "finishes the run once the detector works again", summary, stopped["trial"], unstarted,
                          reason)
     return summary
+
+
+def _dispatch_order(todo: list, protocol: Protocol, pool: "LocalPool | None") -> list:
+    """The order trials are handed out in: for several workers, clutter scenes with more objects
+    (longer) first, so that no worker is left running a long scene alone at the end; otherwise
+    the protocol's order. Results do not depend on it (each trial is seeded on its own)."""
+    if pool is None or pool.workers < 2 or protocol.kind != "clutter":
+        return todo
+    from sbgrasp.sim.scenes import clutter_object_count
+
+    n = tuple(protocol.num_objects)
+    return sorted(todo, key=lambda s: -clutter_object_count(s.seed, n))  # stable: protocol order within a size
 
 
 def _startup_report(pool: "LocalPool", ready: dict) -> dict:
