@@ -47,6 +47,11 @@ def test_results_files_and_summary(tmp_path, gss):
         assert (out / f).is_file(), f
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["env"]["cell"]["physics"]["dt_s"] > 0 and cfg["detector"]["privileged"] is True
+    # the worker's floating point is portable and recorded (sbgrasp.core.numerics)
+    num = cfg["numerics"]
+    assert num["portable"] is True and num["numpy"] == np.__version__ and num["pybullet_api"] > 0
+    assert "X86_V4" in num["env"]["NPY_DISABLE_CPU_FEATURES"] and num["env"]["ATEN_CPU_CAPABILITY"] == "avx2"
+    assert num["numpy_simd"] not in ("X86_V4", "AVX512_ICL", "AVX512_SPR", "AVX512_SKX", "AVX512_CLX", "AVX512_CNL")
     rows = [json.loads(line) for line in (out / "attempts.jsonl").read_text().splitlines()]
     assert len(rows) == 2 and {"trial", "seed", "outcome", "success", "grasp", "timings_s"} <= set(rows[0])
     assert summary["attempts"] == 2 and 0.0 <= summary["sr"] <= 1.0

@@ -26,13 +26,14 @@ def env(dt=1 / 240, iters=100, noise="d435"):
                      "camera": {"noise": noise, "renderer": "tiny"}}}
 
 
-def isolated_run(run_dir, first_success, detector, seeds=None, env_=None, protocol_extra=None):
+def isolated_run(run_dir, first_success, detector, seeds=None, env_=None, protocol_extra=None, numerics=None):
     """One isolated trial per entry of ``first_success`` (bool); a failed first attempt is followed
     by a successful second one, so pooled SR and first-attempt SR differ."""
     w = ResultsWriter(run_dir, fsync=False)  # throw-away records: skip the fsync to keep the test fast
     w.write_config({"protocol": {"name": "isolated_gss", "kind": "isolated", "seed": 0, **(protocol_extra or {})},
                     "detector": {"name": detector}, "env": env_ if env_ is not None else env(),
-                    "sbgrasp_version": "test", "started": "2024-05-01T12:00:00"})
+                    "sbgrasp_version": "test", "started": "2024-05-01T12:00:00",
+                    **({"numerics": numerics} if numerics else {})})
     for i, ok in enumerate(first_success):
         seed = seeds[i] if seeds is not None else 1000 + i
         outs = ["success"] if ok else ["slipped", "success"]
@@ -91,6 +92,19 @@ def test_compare_warns_on_protocol_and_env_mismatch(tmp_path, capsys):
     assert "WARNING" in capsys.readouterr().err
     assert "WARNING" in format_comparison(r)
     assert r["n_pairs"] == 3  # still compared, but flagged
+
+
+def test_compare_warns_when_the_runs_rounded_differently(tmp_path):
+    """Runs from machines whose NumPy used other SIMD kernels: the same seed may have settled into
+    another scene, so the pairing is flagged (runs recorded before the report existed are not)."""
+    num = {"machine": "x86_64", "numpy": "2.4.6", "numpy_simd": "X86_V3"}
+    a = isolated_run(tmp_path / "a", [True, False, True], "baseline", numerics=num)
+    b = isolated_run(tmp_path / "b", [True, True, True], "full", numerics={**num, "numpy_simd": "AVX512_ICL"})
+    c = isolated_run(tmp_path / "c", [True, True, True], "full", numerics=dict(num))
+    old = isolated_run(tmp_path / "old", [True, True, True], "full")
+    assert any("floating point differs" in w and "numpy_simd" in w for w in compare_runs(a, b, quiet=True)["warnings"])
+    for other in (c, old):
+        assert not any("floating point" in w for w in compare_runs(a, other, quiet=True)["warnings"])
 
 
 def test_compare_pairs_by_index_and_seed(tmp_path):

@@ -25,6 +25,7 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Callable
 
+from sbgrasp.core.numerics import child_environment, numerics_report
 from sbgrasp.trials.protocol import Protocol, TrialSpec
 
 
@@ -194,6 +195,7 @@ def _worker_main(conn, job: Job, spawned_at: float = 0.0) -> None:
     try:
         worker = _TrialWorker(job)
         info = {"env": worker.env_config(), "detector": worker.detector_info(), "pid": os.getpid(),
+                "numerics": numerics_report(),
                 "timings_s": {"process_start": entered - spawned_at if spawned_at else None, **worker.timings_s},
                 "ready_at": time.time()}
     except Exception:
@@ -281,6 +283,7 @@ class LocalPool:
         self.started_at = time.time()
         self.first_trial_at: float | None = None
         self._child_env = {k: str(job.threads_per_worker) for k in _POOLED_THREAD_VARS}
+        self._child_env.update(child_environment())  # portable floating point (sbgrasp.core.numerics)
         for _ in range(self.workers):
             self._spawn()
 
@@ -490,7 +493,8 @@ def run_ray(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial
                      _node_ip_address="127.0.0.1")
         started_here = True
 
-    @ray.remote(max_retries=max_retries, num_cpus=1)
+    # portable floating point in the actors' processes, as in local workers (sbgrasp.core.numerics)
+    @ray.remote(max_retries=max_retries, num_cpus=1, runtime_env={"env_vars": child_environment()})
     def trial_task(job_dict, spec_dict):
         worker = _TrialWorker(Job(**job_dict))
         rows: list = []

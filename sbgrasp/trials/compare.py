@@ -21,6 +21,7 @@ import json
 import os
 import sys
 
+from sbgrasp.core.numerics import numerics_mismatch
 from sbgrasp.trials.formatting import TEST_LABELS, diff_ci, p_value, pct, short
 from sbgrasp.trials.results import RunData, RunFormatError, json_safe, load_run
 from sbgrasp.trials.stats import mcnemar_exact, mcnemar_exact_ci, paired_bootstrap_ratio
@@ -111,6 +112,9 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
         ediff = dict_differences(_with_cell_defaults(env_a), _with_cell_defaults(env_b), "env")
         if ediff:
             warnings_.append(f"env settings (physics/camera/...) differ in {len(ediff)} key(s): {_fmt_diffs(ediff)}")
+    numerics = numerics_mismatch(run_a.config.get("numerics"), run_b.config.get("numerics"))
+    if numerics:  # the same seed may have given another scene: the pairing is weaker than it looks
+        warnings_.append(numerics)
     va, vb = run_a.config.get("sbgrasp_version"), run_b.config.get("sbgrasp_version")
     if va != vb:
         notes.append(f"sbgrasp versions differ (A: {va}, B: {vb})")

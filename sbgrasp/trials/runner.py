@@ -23,6 +23,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sbgrasp.core.numerics import numerics_mismatch
 from sbgrasp.trials.backends import Job, LocalPool, WorkerCrash, run_local, run_ray
 from sbgrasp.trials.protocol import Protocol, trial_list
 from sbgrasp.trials.records import TrialRecord
@@ -188,6 +189,12 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
                 "at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                 "trials_requested": len(specs), "trials_finished_before": len(done),
                 "errored_trials_retried": retried, "backend": options.backend, "workers": options.workers})
+            now = (ready or {}).get("numerics")
+            if now is not None:  # the machine this part ran on: it may round differently
+                old["resumes"][-1]["numerics"] = now
+                warning = numerics_mismatch(old.get("numerics"), now)
+                if warning:
+                    print(f"sbgrasp: warning: resuming {out}: {warning}", file=sys.stderr)
             if "remote" in detector_config:  # the handshake of the server this part of the run used
                 old["detector"].setdefault("remote_resumed", []).append(detector_config["remote"])
             config = old
@@ -195,9 +202,11 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
     if not config.get("env"):  # a new run: every setting its trials run with
         if ready is not None and todo:
             config["env"] = ready["env"]
+            config["numerics"] = ready.get("numerics")
             config["startup_s"] = _startup_report(pool, ready)
         else:
             config["env"] = environment_config(protocol)
+            config["numerics"] = _inline_numerics(options)
     writer = ResultsWriter(out)
     writer.write_config(config)
     if pool is not None and not todo:
@@ -259,6 +268,16 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
                          "finishes the run once the detector works again", summary, stopped["trial"], unstarted,
                          reason)
     return summary
+
+
+def _inline_numerics(options: RunOptions) -> dict | None:
+    """What decides the floating point of trials that run in this process (``SBGRASP_INLINE=1``;
+    None for the ray backend, whose actors do not report it)."""
+    if options.backend != "local":
+        return None
+    from sbgrasp.core.numerics import numerics_report
+
+    return numerics_report()
 
 
 def _dispatch_order(todo: list, protocol: Protocol, pool: "LocalPool | None") -> list:
