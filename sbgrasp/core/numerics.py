@@ -122,3 +122,29 @@ def numerics_mismatch(a: dict | None, b: dict | None) -> str | None:
         return None
     return ("floating point differs (" + ", ".join(diff) + "): chaotic scenes may settle and grasps "
             "may end differently, so attempts need not match one for one")
+
+
+_AVX512_TARGETS = frozenset(("X86_V4", "AVX512_ICL", "AVX512_SPR", "AVX512_SKX", "AVX512_CLX", "AVX512_CNL",
+                             "AVX512_KNL", "AVX512_KNM", "AVX512F", "AVX512CD"))
+
+
+def needs_portable_child() -> bool:
+    """Whether work that must round portably should go to a spawned child process: the pinning
+    is on and this process's NumPy (imported before it could be pinned) uses AVX-512 kernels."""
+    return portable_enabled() and _numpy_dispatch() in _AVX512_TARGETS
+
+
+class ChildEnvironment:
+    """Set environment variables (those not set already) while child processes start, then
+    take them back: ``with ChildEnvironment({**child_environment(), ...}): process.start()``."""
+
+    def __init__(self, values: dict):
+        self.values = {k: v for k, v in values.items() if k not in os.environ}
+
+    def __enter__(self):
+        os.environ.update(self.values)
+        return self
+
+    def __exit__(self, *exc):
+        for k in self.values:
+            os.environ.pop(k, None)

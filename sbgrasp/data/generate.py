@@ -554,6 +554,11 @@ def _software() -> dict:
         vers["sbgrasp"] = __version__
     except Exception:
         pass
+    from sbgrasp.core.numerics import child_environment, numerics_report
+
+    # what decides the scenes' floating point: this process's, and what the spawned workers that
+    # compute scenes and labels get on top (always used where this process rounds unportably)
+    vers["numerics"] = {**numerics_report(), "worker_env_added": child_environment()}
     return vers
 
 
@@ -648,7 +653,11 @@ def generate_dataset(config: DatasetConfig, out_dir: str | Path, *, catalogue=No
             from tqdm import tqdm
 
             bar = tqdm(total=len(todo), desc="scenes", unit="scene")
-        if workers <= 1 or len(todo) < 4 * workers:  # a worker's start (cell, EGL) costs seconds
+        from sbgrasp.core.numerics import ChildEnvironment, child_environment, needs_portable_child
+
+        # in this process when a worker's start (cell, EGL: seconds) would not pay, unless this
+        # process rounds unportably (AVX-512 NumPy): then in workers that do not (core.numerics)
+        if (workers <= 1 or len(todo) < 4 * workers) and not needs_portable_child():
             worker = SceneWorker(config, out, catalogue, label_paths)
             worker.pools = pools
             try:
@@ -664,8 +673,10 @@ def generate_dataset(config: DatasetConfig, out_dir: str | Path, *, catalogue=No
             folders = catalogue_folders
             if folders is None:  # the library folders of the objects actually used
                 folders = sorted({str(Path(o.urdf_path).parent.parent) for o in all_objs})
-            with mp.get_context("spawn").Pool(min(workers, len(todo)), initializer=_init_worker,
-                                              initargs=(config.to_dict(), str(out), folders, label_paths, pools)) as pool:
+            with ChildEnvironment(child_environment()):
+                pool = mp.get_context("spawn").Pool(max(1, min(workers, len(todo))), initializer=_init_worker,
+                                                    initargs=(config.to_dict(), str(out), folders, label_paths, pools))
+            with pool:
                 for sid, timing in pool.imap_unordered(_run_scene, todo):
                     scene_times[sid] = timing
                     if bar is not None:

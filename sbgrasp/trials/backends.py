@@ -25,7 +25,7 @@ from multiprocessing.connection import wait
 from pathlib import Path
 from typing import Callable
 
-from sbgrasp.core.numerics import child_environment, numerics_report
+from sbgrasp.core.numerics import ChildEnvironment, child_environment, numerics_report
 from sbgrasp.trials.protocol import Protocol, TrialSpec
 
 
@@ -245,20 +245,6 @@ class WorkerCrash(RuntimeError):
 _POOLED_THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "LP_NUM_THREADS")
 
 
-class _ChildEnvironment:
-    """Temporarily set environment variables (those not set already) while child processes start."""
-
-    def __init__(self, values: dict):
-        self.values = {k: v for k, v in values.items() if k not in os.environ}
-
-    def __enter__(self):
-        os.environ.update(self.values)
-
-    def __exit__(self, *exc):
-        for k in self.values:
-            os.environ.pop(k, None)
-
-
 class LocalPool:
     """Worker processes on this machine (spawned, so each has its own simulator), started as soon
     as the run knows its job so that their start-up (imports, renderer context, assets, detector)
@@ -290,7 +276,7 @@ class LocalPool:
     def _spawn(self):
         parent, child = self._ctx.Pipe()
         p = self._ctx.Process(target=_worker_main, args=(child, self.job, time.time()), daemon=True)
-        with _ChildEnvironment(self._child_env):
+        with ChildEnvironment(self._child_env):
             p.start()
         child.close()
         self._busy[parent] = (p, None)
