@@ -36,4 +36,5 @@ def test_report_and_mismatch():
     msg = numerics_mismatch(rep, other)
     assert msg and "numpy_simd" in msg and "attempts need not match" in msg
     # a key only one run has (torch: one detector uses it, the other not) is no mismatch
-    assert numerics_mismatch({**rep, "torch": "2.13.0"}, rep) is None
+    bare = {k: v for k, v in rep.items() if k not in ("torch", "torch_simd")}  # torch may be loaded by other tests
+    assert numerics_mismatch({**bare, "torch": "2.13.0"}, bare) is None
