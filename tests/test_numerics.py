@@ -38,3 +38,11 @@ def test_report_and_mismatch():
     # a key only one run has (torch: one detector uses it, the other not) is no mismatch
     bare = {k: v for k, v in rep.items() if k not in ("torch", "torch_simd")}  # torch may be loaded by other tests
     assert numerics_mismatch({**bare, "torch": "2.13.0"}, bare) is None
+
+
+def test_a_pinned_or_switched_off_process_needs_no_portable_child():
+    code = "from sbgrasp.core.numerics import needs_portable_child as n; print(n())"
+    for extra in (PORTABLE_ENV, {SWITCH: "0"}):
+        out = subprocess.run([sys.executable, "-c", code], env={**os.environ, **extra}, capture_output=True,
+                             text=True, check=True)
+        assert out.stdout.strip() == "False"
