@@ -243,6 +243,11 @@ def test_physics_oracle_run_records_rehearsals_and_attribution(tmp_path):
         assert ("attribution" in r) == (not r["success"])
         if not r["success"]:
             assert r["attribution"] in ("detector", "cell") and r["attribution_rehearsals"] >= 1
+    # a detector that offers nothing fails by no_grasp: attributed too (the oracle grasps the dice)
+    run_trials(proto.with_overrides(objects=("dice",)), "tests.crashing_detectors:empty_detector",
+               RunOptions(out_dir=str(tmp_path / "none"), progress=False, attribute_failures=True))
+    rows = [json.loads(l) for l in (tmp_path / "none" / "attempts.jsonl").read_text().splitlines()]
+    assert [r["outcome"] for r in rows] == ["no_grasp"] and rows[0]["attribution"] == "detector"
 
 
 def test_summary_counts_attribution_disturbance_and_end_reasons(tmp_path):

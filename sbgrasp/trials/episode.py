@@ -181,6 +181,9 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
             rec.timings_s = {"detect": detect_s, "render": render_s}
             rec.sim_time_s = 0.0
             rec.detail = "every candidate repeats a failed grasp" if skipped else ""
+            if attributing:  # a failed attempt too: did a grasp that succeeds exist on this state?
+                for k, v in _attribute(attribution, dataclasses.replace(inp, privileged=truth, probe=probe)).items():
+                    setattr(rec, k, v)
             cell.record_no_grasp()
             emit(rec)
             if spec.kind == "clutter":
