@@ -67,6 +67,28 @@ def test_cli_check_exit_codes(tmp_path, capsys):
     assert json.loads(ref.read_text())["why"] == "test"
 
 
+def test_update_merge_speed_keeps_the_slower_ratio_per_probe_and_the_reference_quality(tmp_path):
+    from sbgrasp.cli import main
+
+    ref_figs = {"suite": "ci", "created": "old", "quality": {}, "settings": {"kept": True},
+                "speed": {"reference_s": 1.0, "probes": {"a": {"seconds": 1, "ratio": 1.0}, "b": {"seconds": 4, "ratio": 4.0}}}}
+    run_figs = {"suite": "ci", "created": "new", "quality": {}, "settings": {"kept": False},
+                "speed": {"reference_s": 0.5, "probes": {"a": {"seconds": 1, "ratio": 2.0}, "b": {"seconds": 1, "ratio": 2.0},
+                                                         "c": {"seconds": 1, "ratio": 3.0}}}}
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "figures.json").write_text(json.dumps(run_figs))
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps(ref_figs))
+    assert main(["bench", "update", str(tmp_path / "m"), "--why", "two machine types", "--reference", str(ref),
+                 "--merge-speed"]) == 0
+    out = json.loads(ref.read_text())
+    probes = out["speed"]["probes"]
+    assert {k: v["ratio"] for k, v in probes.items()} == {"a": 2.0, "b": 4.0, "c": 3.0}
+    assert probes["a"]["measured"] == "new" and probes["b"]["measured"] == "old"
+    assert out["settings"] == {"kept": True} and out["speed"]["merged_from"] == ["old", "new"]
+    assert main(["bench", "check", str(tmp_path / "m"), "--against", str(ref)]) == 0
+
+
 def test_sign_flip_p():
     from sbgrasp.bench.check import sign_flip_p
 

@@ -26,6 +26,10 @@ def register(sub) -> None:
     u.add_argument("dir", metavar="DIR", help="the --out of `bench run`")
     u.add_argument("--why", required=True, help="the intended change that moved the figures")
     u.add_argument("--reference", help="reference JSON to write (default benchmarks/reference/<suite>.json)")
+    u.add_argument("--merge-speed", action="store_true",
+                   help="keep the reference's quality and AP figures and take, per speed probe, the larger "
+                        "ratio of the reference's and this run's: a speed reference for several machine "
+                        "types (CPUs differ in how fast the reference workload runs next to the probes)")
     u.set_defaults(func=update_cmd)
     b.set_defaults(func=needs_subcommand(b))
 
@@ -104,11 +108,47 @@ def update_cmd(args) -> int:
     figures = _figures(args.dir)
     if args.reference:
         check_output_file(args.reference, "--reference")
-    ref = dict(figures)
+    path = _reference_path(figures["suite"], args.reference)
+    if getattr(args, "merge_speed", False):
+        ref = merge_speed(_existing_reference(path), figures)
+    else:
+        ref = dict(figures)
     ref["why"] = args.why
     ref["updated"] = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-    path = _reference_path(figures["suite"], args.reference)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(ref, indent=1) + "\n")
     print(f"reference {path} updated from {args.dir}: {args.why}")
     return 0
+
+
+def _existing_reference(path: Path) -> dict:
+    from sbgrasp.bench.check import load_json
+    from sbgrasp.cli_support import UserError
+
+    if not path.is_file():
+        raise UserError(f"--merge-speed needs an existing reference; {path} does not exist")
+    ref = load_json(path)
+    if not isinstance(ref, dict):
+        raise UserError(f"reference {path} is not a JSON object")
+    return ref
+
+
+def merge_speed(reference: dict, figures: dict) -> dict:
+    """``reference`` with, per speed probe, the entry of the larger ratio (``reference``'s or
+    ``figures``'), each marked with the run it came from (``measured``: that run's ``created``);
+    quality and AP figures stay the reference's. A probe only one side has is kept as it is."""
+    out = dict(reference)
+    old = (reference.get("speed") or {}).get("probes") or {}
+    new = (figures.get("speed") or {}).get("probes") or {}
+    merged = {}
+    for pid in list(old) + [p for p in new if p not in old]:
+        a, b = old.get(pid), new.get(pid)
+        if a is not None and "measured" not in a:
+            a = {**a, "measured": reference.get("created")}
+        if b is not None:
+            b = {**b, "measured": figures.get("created")}
+        merged[pid] = b if a is None or (b is not None and b["ratio"] > a["ratio"]) else a
+    runs = list((reference.get("speed") or {}).get("merged_from") or [reference.get("created")])
+    out["speed"] = {"reference_s": (reference.get("speed") or {}).get("reference_s"), "probes": merged,
+                    "merged_from": runs + [figures.get("created")]}
+    return out

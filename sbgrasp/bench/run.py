@@ -81,6 +81,24 @@ def ap_figures(suite: Suite, out: Path, progress: bool = True) -> dict:
     return result
 
 
+def _probes_portably(run_probes, names: list, detectors: list) -> dict:
+    """The speed probes, in a spawned process with the portable floating point where this one's
+    NumPy uses AVX-512 (sbgrasp.core.numerics). Measured: with AVX-512, ``np.sort`` (half of the
+    reference workload) ran about 3x faster than on the AVX2 reference machine while the physics
+    and rendering did not, so every ratio looked up to 2x slower; the probes must see the same
+    kernels as the reference figures did."""
+    from sbgrasp.core.numerics import ChildEnvironment, child_environment, needs_portable_child
+
+    if not needs_portable_child():
+        return run_probes(names, detectors)
+    import multiprocessing as mp
+
+    with ChildEnvironment(child_environment()):
+        pool = mp.get_context("spawn").Pool(1)
+    with pool:
+        return pool.apply(run_probes, (names, detectors))
+
+
 def run_suite(suite: Suite, out_dir: str | Path, progress: bool = True) -> dict:
     from sbgrasp.bench.probes import run_probes
     from sbgrasp.trials.runner import RunOptions, run_trials
@@ -106,7 +124,7 @@ def run_suite(suite: Suite, out_dir: str | Path, progress: bool = True) -> dict:
     if suite.probes or suite.detector_probes:
         if progress:
             print("[bench] speed probes", flush=True)
-        sp = run_probes(list(suite.probes), list(suite.detector_probes))
+        sp = _probes_portably(run_probes, list(suite.probes), list(suite.detector_probes))
         figures["speed"] = {"reference_s": sp["reference_s"],
                             "probes": {k: {"seconds": v, "ratio": v / sp["reference_s"]} for k, v in sp["probes_s"].items()}}
     (out / "figures.json").write_text(json.dumps(figures, indent=1))
