@@ -64,11 +64,16 @@ def test_resume_continues_from_the_saved_epoch_and_matches_an_uninterrupted_run(
     assert part == {"interrupted": True, "epoch": 0}
     _, meta = load_checkpoint(tmp_path / "res" / "last.pt")
     assert meta["extra"]["epoch"] == 0
+    log = tmp_path / "res" / "losses.jsonl"
+    with open(log, "a") as f:  # as if killed in the middle of epoch 1: its rows are run again
+        f.write(json.dumps({"kind": "iter", "epoch": 1, "iter": 0, "step": 10**6, "loss": 9.0}) + "\n" + '{"kind": "it')
     res = train(_tc(tiny_data, tmp_path / "res", model=model, epochs=3), resume=True)
     hist = load_checkpoint(tmp_path / "res" / "final.pt")[1]["extra"]["history"]
     assert [h["epoch"] for h in hist] == [0, 1, 2] and res["epochs"] == 3
     lines = [json.loads(x) for x in (tmp_path / "res" / "losses.jsonl").read_text().splitlines()]
     assert [r["epoch"] for r in lines if r["kind"] == "epoch"] == [0, 1, 2]
+    steps = [r["step"] for r in lines if r["kind"] == "iter"]
+    assert len(steps) == len(set(steps)) and 10**6 not in steps  # the killed epoch's rows are gone
     a = load_checkpoint(tmp_path / "ref" / "final.pt")[0].state_dict()
     b = load_checkpoint(tmp_path / "res" / "final.pt")[0].state_dict()
     for k in a:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import random
 import time
 from dataclasses import dataclass, field
@@ -254,6 +255,8 @@ class Trainer:
             sched.load_state_dict(meta["scheduler"])
 
         sbl_w = _sbl_weights(tc.data) if (mcfg.variant == "full" and mcfg.sbl) else None
+        if start_epoch:  # a run killed mid-epoch logged iterations that the resume runs again
+            _drop_log_rows_from(self.out / LOG, start_epoch)
         log_f = open(self.out / LOG, "a", buffering=1)  # line-buffered: the log can be followed live
         if start_epoch >= tc.epochs:
             log_f.close()
@@ -363,3 +366,21 @@ class Trainer:
 
 def train(tc: TrainConfig, resume: bool = False) -> dict:
     return Trainer(tc, resume=resume).run()
+
+
+def _drop_log_rows_from(path: Path, epoch: int) -> None:
+    """Keep only the log rows of epochs before ``epoch`` (rewritten atomically; unreadable
+    lines, e.g. a last line cut by the kill, are dropped too)."""
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+        except ValueError:
+            continue
+        if int(row.get("epoch", -1)) < epoch:
+            keep.append(line)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text("".join(x + "\n" for x in keep))
+    os.replace(tmp, path)
