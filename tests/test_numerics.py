@@ -4,7 +4,7 @@ import os
 import subprocess
 import sys
 
-from sbgrasp.core.numerics import (PORTABLE_ENV, SWITCH, child_environment, numerics_mismatch,
+from sbgrasp.core.numerics import (AVX512_TARGETS, PORTABLE_ENV, SWITCH, child_environment, numerics_mismatch,
                                    numerics_report, portable_enabled)
 
 
@@ -24,7 +24,7 @@ def test_pinned_numpy_uses_no_avx512_dispatch():
     code = "from sbgrasp.core.numerics import numerics_report as r; print(r()['numpy_simd'])"
     env = {**os.environ, **PORTABLE_ENV}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
-    assert out.stdout.strip() not in ("X86_V4", "AVX512_ICL", "AVX512_SPR", "AVX512_SKX", "AVX512_CLX", "AVX512_CNL")
+    assert out.stdout.strip() not in AVX512_TARGETS
 
 
 def test_report_and_mismatch():

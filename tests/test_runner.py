@@ -51,7 +51,9 @@ def test_results_files_and_summary(tmp_path, gss):
     num = cfg["numerics"]
     assert num["portable"] is True and num["numpy"] == np.__version__ and num["pybullet_api"] > 0
     assert "X86_V4" in num["env"]["NPY_DISABLE_CPU_FEATURES"] and num["env"]["ATEN_CPU_CAPABILITY"] == "avx2"
-    assert num["numpy_simd"] not in ("X86_V4", "AVX512_ICL", "AVX512_SPR", "AVX512_SKX", "AVX512_CLX", "AVX512_CNL")
+    from sbgrasp.core.numerics import AVX512_TARGETS
+
+    assert num["numpy_simd"] not in AVX512_TARGETS
     rows = [json.loads(line) for line in (out / "attempts.jsonl").read_text().splitlines()]
     assert len(rows) == 2 and {"trial", "seed", "outcome", "success", "grasp", "timings_s"} <= set(rows[0])
     assert summary["attempts"] == 2 and 0.0 <= summary["sr"] <= 1.0

@@ -109,7 +109,7 @@ def update_cmd(args) -> int:
     if args.reference:
         check_output_file(args.reference, "--reference")
     path = _reference_path(figures["suite"], args.reference)
-    if getattr(args, "merge_speed", False):
+    if args.merge_speed:
         ref = merge_speed(_existing_reference(path), figures)
     else:
         ref = dict(figures)

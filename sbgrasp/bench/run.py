@@ -83,19 +83,14 @@ def ap_figures(suite: Suite, out: Path, progress: bool = True) -> dict:
 
 def _probes_portably(run_probes, names: list, detectors: list) -> dict:
     """The speed probes, in a spawned process with the portable floating point where this one's
-    NumPy uses AVX-512 (sbgrasp.core.numerics). Measured: with AVX-512, ``np.sort`` (half of the
-    reference workload) ran about 3x faster than on the AVX2 reference machine while the physics
-    and rendering did not, so every ratio looked up to 2x slower; the probes must see the same
-    kernels as the reference figures did."""
-    from sbgrasp.core.numerics import ChildEnvironment, child_environment, needs_portable_child
+    NumPy uses AVX-512 (sbgrasp.core.numerics), so that they time the kernels the trials use.
+    (Measured on an AVX-512 EPYC: AVX-512 ``np.sort`` is 1.6x faster than the AVX2 one, so the
+    reference workload, half sorting, shifts with the kernels as well as with the CPU.)"""
+    from sbgrasp.core.numerics import needs_portable_child, portable_spawn_pool
 
     if not needs_portable_child():
         return run_probes(names, detectors)
-    import multiprocessing as mp
-
-    with ChildEnvironment(child_environment()):
-        pool = mp.get_context("spawn").Pool(1)
-    with pool:
+    with portable_spawn_pool(1) as pool:
         return pool.apply(run_probes, (names, detectors))
 
 

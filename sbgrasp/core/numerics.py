@@ -124,14 +124,24 @@ def numerics_mismatch(a: dict | None, b: dict | None) -> str | None:
             "may end differently, so attempts need not match one for one")
 
 
-_AVX512_TARGETS = frozenset(("X86_V4", "AVX512_ICL", "AVX512_SPR", "AVX512_SKX", "AVX512_CLX", "AVX512_CNL",
-                             "AVX512_KNL", "AVX512_KNM", "AVX512F", "AVX512CD"))
+#: the NumPy dispatch targets the pinning switches off (what :func:`numerics_report` must not show
+#: as ``numpy_simd`` in a pinned process)
+AVX512_TARGETS = frozenset(_NUMPY_AVX512.split())
 
 
 def needs_portable_child() -> bool:
     """Whether work that must round portably should go to a spawned child process: the pinning
     is on and this process's NumPy (imported before it could be pinned) uses AVX-512 kernels."""
-    return portable_enabled() and _numpy_dispatch() in _AVX512_TARGETS
+    return portable_enabled() and _numpy_dispatch() in AVX512_TARGETS
+
+
+def portable_spawn_pool(processes: int, **kwargs):
+    """A ``multiprocessing`` spawn pool of ``processes`` (at least 1) whose workers start with
+    :func:`child_environment`; ``kwargs`` go to ``Pool`` (``initializer``, ``initargs``)."""
+    import multiprocessing as mp
+
+    with ChildEnvironment(child_environment()):
+        return mp.get_context("spawn").Pool(max(1, int(processes)), **kwargs)
 
 
 class ChildEnvironment:

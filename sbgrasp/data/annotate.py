@@ -458,16 +458,13 @@ def annotate_library(objects, config: AnnotationConfig | None = None, cache_dir:
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc="annotate objects", unit="obj")
-    from sbgrasp.core.numerics import ChildEnvironment, child_environment, needs_portable_child
+    from sbgrasp.core.numerics import needs_portable_child, portable_spawn_pool
 
     if (workers <= 1 or len(jobs) <= 1) and not (misses and needs_portable_child()):
         results = map(_annotate_job, jobs)
         pool = None
     else:  # workers; also for one, when this process rounds unportably (core.numerics)
-        import multiprocessing as mp
-
-        with ChildEnvironment(child_environment()):
-            pool = mp.get_context("spawn").Pool(max(1, min(workers, len(jobs))))
+        pool = portable_spawn_pool(min(workers, len(jobs)))
         results = pool.imap_unordered(_annotate_job, jobs)
     try:
         for name, path, hit, secs, n in results:

@@ -653,7 +653,7 @@ def generate_dataset(config: DatasetConfig, out_dir: str | Path, *, catalogue=No
             from tqdm import tqdm
 
             bar = tqdm(total=len(todo), desc="scenes", unit="scene")
-        from sbgrasp.core.numerics import ChildEnvironment, child_environment, needs_portable_child
+        from sbgrasp.core.numerics import needs_portable_child, portable_spawn_pool
 
         # in this process when a worker's start (cell, EGL: seconds) would not pay, unless this
         # process rounds unportably (AVX-512 NumPy): then in workers that do not (core.numerics)
@@ -668,15 +668,11 @@ def generate_dataset(config: DatasetConfig, out_dir: str | Path, *, catalogue=No
             finally:
                 worker.close()
         else:
-            import multiprocessing as mp
-
             folders = catalogue_folders
             if folders is None:  # the library folders of the objects actually used
                 folders = sorted({str(Path(o.urdf_path).parent.parent) for o in all_objs})
-            with ChildEnvironment(child_environment()):
-                pool = mp.get_context("spawn").Pool(max(1, min(workers, len(todo))), initializer=_init_worker,
-                                                    initargs=(config.to_dict(), str(out), folders, label_paths, pools))
-            with pool:
+            with portable_spawn_pool(min(workers, len(todo)), initializer=_init_worker,
+                                     initargs=(config.to_dict(), str(out), folders, label_paths, pools)) as pool:
                 for sid, timing in pool.imap_unordered(_run_scene, todo):
                     scene_times[sid] = timing
                     if bar is not None:

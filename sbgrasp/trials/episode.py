@@ -107,15 +107,16 @@ def repeats_failure(genv, row: np.ndarray, failed: list, protocol: Protocol) -> 
                and rotation_distance_rad(g.rotation, f.rotation) <= max_angle for f in failed)
 
 
-def _attribute(attribution, inp: DetectorInput) -> dict:
-    """Whether the ``attribution`` detector (physics-oracle) confirms a grasp on the pre-attempt state."""
+def _attribute_into(rec: AttemptRecord, attribution, inp: DetectorInput) -> None:
+    """Whether the ``attribution`` detector (physics-oracle) confirms a grasp on the pre-attempt
+    state ``inp`` (with ground truth and probe), written into ``rec``."""
     t0 = time.perf_counter()
     attribution.detect(inp)
     stats = attribution.last_stats or {}
     found = stats.get("confirmed", 0) > 0
-    return {"attribution": "detector" if found else "cell",
-            "attribution_rehearsals": int(stats.get("rehearsals", 0)),
-            "attribution_s": time.perf_counter() - t0}
+    rec.attribution = "detector" if found else "cell"
+    rec.attribution_rehearsals = int(stats.get("rehearsals", 0))
+    rec.attribution_s = time.perf_counter() - t0
 
 
 def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=None,
@@ -182,8 +183,7 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
             rec.sim_time_s = 0.0
             rec.detail = "every candidate repeats a failed grasp" if skipped else ""
             if attributing:  # a failed attempt too: did a grasp that succeeds exist on this state?
-                for k, v in _attribute(attribution, dataclasses.replace(inp, privileged=truth, probe=probe)).items():
-                    setattr(rec, k, v)
+                _attribute_into(rec, attribution, dataclasses.replace(inp, privileged=truth, probe=probe))
             cell.record_no_grasp()
             emit(rec)
             if spec.kind == "clutter":
@@ -230,8 +230,7 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         rec.timings_s, rec.sim_time_s = timings, float(report.result.sim_time_s)
         success = rec.success
         if attributing and not success:
-            for k, v in _attribute(attribution, dataclasses.replace(inp, privileged=truth, probe=probe)).items():
-                setattr(rec, k, v)
+            _attribute_into(rec, attribution, dataclasses.replace(inp, privileged=truth, probe=probe))
         emit(rec)
         # the scene state changed (an object left or moved): earlier failures no longer repeat
         if success or rec.fallen or rec.objects_moved > 0:
