@@ -225,3 +225,21 @@ def test_run_options_are_checked_before_any_work(tmp_path, gss):
     with pytest.raises(NotADirectoryError, match="is a file"):
         run_trials(_isolated(gss[:1]), "oracle", RunOptions(out_dir=str(f / "sub"), progress=False))
     assert not (tmp_path / "x").exists()
+
+
+def test_resume_on_a_machine_that_rounds_differently_warns_and_records_it(tmp_path, gss, capsys):
+    """The part of a run resumed elsewhere records its numerics; a mismatch with the run's own is
+    said on stderr (scenes may settle differently there)."""
+    out = tmp_path / "moved"
+    proto = _isolated(gss[:2])
+    det = "tests.crashing_detectors:empty_detector"
+    run_trials(proto, det, RunOptions(out_dir=str(out), limit=1, progress=False, report=False))
+    cfg = json.loads((out / "config.json").read_text())
+    cfg["numerics"] = {**cfg["numerics"], "numpy_simd": "SOME_OTHER_CPU"}  # as if written elsewhere
+    (out / "config.json").write_text(json.dumps(cfg))
+    capsys.readouterr()
+    run_trials(proto, det, RunOptions(out_dir=str(out), limit=2, resume=True, progress=False, report=False))
+    err = capsys.readouterr().err
+    assert "floating point differs" in err and "SOME_OTHER_CPU" in err
+    resumed = json.loads((out / "config.json").read_text())["resumes"][-1]
+    assert resumed["numerics"]["numpy_simd"] != "SOME_OTHER_CPU"
