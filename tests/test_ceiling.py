@@ -303,3 +303,12 @@ def test_hand_sweep_hits_sees_the_approach_path_not_the_slab():
     assert hand_sweep_hits(above_palm, row, sweep_m=0.0) == 1          # the wrist is there even at the grasp
     far = np.array([[0.7, 0.2, 0.05]])
     assert hand_sweep_hits(far, row, sweep_m=0.10) == 0
+    # a neighbour's points between the pads: the jaws would close on it with the target
+    mixed = np.array([[0.5, -0.01, 0.04], [0.5, 0.015, 0.04]])
+    assert hand_sweep_hits(mixed, row, sweep_m=0.10, others=np.array([False, False])) == 0
+    assert hand_sweep_hits(mixed, row, sweep_m=0.10, others=np.array([False, True])) == 1
+    up_the_pads = np.array([[0.5, 0.015, 0.05 + 0.03]])  # between the 6 cm pads, 3 cm above the grasp point
+    assert hand_sweep_hits(up_the_pads, row, sweep_m=0.0) == 0
+    assert hand_sweep_hits(up_the_pads, row, sweep_m=0.0, others=np.array([True])) == 1
+    below_tips = np.array([[0.5, 0.015, 0.05 - 0.03]])   # under the fingertips (depth 2 cm): not closed on
+    assert hand_sweep_hits(below_tips, row, sweep_m=0.0, others=np.array([True])) == 0

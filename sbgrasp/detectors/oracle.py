@@ -65,10 +65,12 @@ class HandModel:
 
 
 def hand_sweep_hits(points_world: np.ndarray, row_world: np.ndarray, sweep_m: float,
-                    hand: HandModel = HandModel()) -> int:
+                    hand: HandModel = HandModel(), others: np.ndarray | None = None) -> int:
     """Points of ``points_world`` (P, 3) that the hand of grasp ``row_world`` (17 floats, world frame)
     passes through on its straight approach from ``sweep_m`` back to the grasp (the pads at the
-    row's opening). Points between the pads (the slab the jaws close on) are not hits."""
+    row's opening). Points between the pads (the slab the jaws close on) are not hits, except
+    those of ``others`` (a (P,) mask: points of objects other than the one to grasp), which the
+    jaws would close on too (a neighbour lifted with the target, or dragged off the table)."""
     R = row_world[4:13].reshape(3, 3)
     t = row_world[13:16]
     width, depth = float(row_world[1]), float(row_world[3])
@@ -87,7 +89,11 @@ def hand_sweep_hits(points_world: np.ndarray, row_world: np.ndarray, sweep_m: fl
                & (az < hand.housing_half_height_m + m))
     wrist = ((x > flange_x - hand.wrist_length_m - sweep_m) & (x < flange_x + m)
              & (y * y + z * z < (hand.wrist_radius_m + m) ** 2))
-    return int((fingers | palm | housing | wrist).sum())
+    hits = fingers | palm | housing | wrist
+    if others is not None:
+        hits |= (others & (x > pad_x0) & (x < depth + m) & (ay <= width / 2 - 1e-4)
+                 & (az < hand.pad_half_height_m + m))
+    return int(hits.sum())
 
 
 @dataclass
@@ -103,8 +109,11 @@ class OracleDetector:
     spacing_m: float = 0.003
     seed: int = 0
     # exact geometry: a slab may use the whole stroke down to a 4 mm margin (a 95 mm box in the 100 mm jaws)
+    # and the fingertips may end just above the table (1.5 mm) with 1 mm of pad past the grasp
+    # point: a 3 mm key lying flat (the pads touching the table lightly are no collision in the cell)
     sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(
-        num_seeds=80, max_collision_points=0, min_quality=0.9, unseen_contact_quality=0.0, min_width_margin_m=0.004))
+        num_seeds=80, max_collision_points=0, min_quality=0.9, unseen_contact_quality=0.0, min_width_margin_m=0.004,
+        min_depth_m=0.001))
     collision_aware: bool = True
     sweep_m: float = 0.10
     torque_scale_kg_m: float = 0.03
@@ -129,18 +138,21 @@ class OracleDetector:
         rng = np.random.default_rng([self.seed, max(inp.trial, 0), max(inp.attempt, 0)])
         grasps_world = sample_grasps(points, normals, table_z, rng, self.sampler, seed_mask=above, object_ids=obj_ids)
         if len(grasps_world):
-            grasps_world = self.rerank(grasps_world, points, com, mass)
+            grasps_world = self.rerank(grasps_world, points, com, mass, obj_ids)
         return transform_grasp_array(grasps_world, np.linalg.inv(inp.T_world_cam))
 
-    def rerank(self, grasps_world: np.ndarray, points: np.ndarray, com: dict, mass: dict) -> np.ndarray:
-        """Drop colliding hand sweeps, weight scores by the torque about the centre of mass, re-sort."""
+    def rerank(self, grasps_world: np.ndarray, points: np.ndarray, com: dict, mass: dict,
+               obj_ids: np.ndarray | None = None) -> np.ndarray:
+        """Drop colliding hand sweeps (a neighbour between the pads included: ``obj_ids`` (P,) are
+        the points' bodies), weight scores by the torque about the centre of mass, re-sort."""
         keep = np.ones(len(grasps_world), dtype=bool)
         out = grasps_world.copy()
         for i, row in enumerate(out):
-            if self.collision_aware and hand_sweep_hits(points, row, self.sweep_m) > 0:
+            body = int(row[16])
+            others = None if obj_ids is None else obj_ids != body
+            if self.collision_aware and hand_sweep_hits(points, row, self.sweep_m, others=others) > 0:
                 keep[i] = False
                 continue
-            body = int(row[16])
             if body in com and self.torque_scale_kg_m > 0:
                 offset = np.linalg.norm((row[13:16] - com[body])[:2])
                 out[i, 0] = row[0] / (1.0 + mass[body] * offset / self.torque_scale_kg_m)
