@@ -101,7 +101,8 @@ class OracleDetector:
     """Ground-truth-geometry grasp sampler (privileged: marked as such in every result).
 
     collision_aware: drop grasps whose hand sweep (:func:`hand_sweep_hits`, from ``sweep_m`` back)
-    touches any object surface point; torque_scale_kg_m: a grasp's score is divided by
+    touches any object surface point; retry_sampler: a second pass where ``sampler`` leaves no
+    grasp (None: none); torque_scale_kg_m: a grasp's score is divided by
     ``1 + mass x (horizontal offset of the grasp centre from the object's centre of mass) / scale``.
     """
 
@@ -113,6 +114,11 @@ class OracleDetector:
     # point: a 3 mm key lying flat (the pads touching the table lightly are no collision in the cell)
     sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(
         num_seeds=80, max_collision_points=0, min_quality=0.9, unseen_contact_quality=0.0, min_width_margin_m=0.004,
+        min_depth_m=0.001))
+    # where the first pass finds no grasp (a pitcher on its side: its rim and handle are ~1 % of its
+    # surface), a second pass with five times the seeds and the antipodal sampler's quality bar
+    retry_sampler: SamplerConfig | None = field(default_factory=lambda: SamplerConfig(
+        num_seeds=400, max_collision_points=0, min_quality=0.8, unseen_contact_quality=0.0, min_width_margin_m=0.004,
         min_depth_m=0.001))
     collision_aware: bool = True
     sweep_m: float = 0.10
@@ -136,9 +142,13 @@ class OracleDetector:
         table_z = float(inp.workspace_min_m[2])
         above = points[:, 2] > table_z + 0.001
         rng = np.random.default_rng([self.seed, max(inp.trial, 0), max(inp.attempt, 0)])
-        grasps_world = sample_grasps(points, normals, table_z, rng, self.sampler, seed_mask=above, object_ids=obj_ids)
-        if len(grasps_world):
-            grasps_world = self.rerank(grasps_world, points, com, mass, obj_ids)
+        grasps_world = np.zeros((0, 17))
+        for cfg in (self.sampler, self.retry_sampler):
+            if cfg is None or len(grasps_world):
+                continue
+            grasps_world = sample_grasps(points, normals, table_z, rng, cfg, seed_mask=above, object_ids=obj_ids)
+            if len(grasps_world):
+                grasps_world = self.rerank(grasps_world, points, com, mass, obj_ids)
         return transform_grasp_array(grasps_world, np.linalg.inv(inp.T_world_cam))
 
     def rerank(self, grasps_world: np.ndarray, points: np.ndarray, com: dict, mass: dict,
