@@ -312,3 +312,29 @@ def test_hand_sweep_hits_sees_the_approach_path_not_the_slab():
     assert hand_sweep_hits(up_the_pads, row, sweep_m=0.0, others=np.array([True])) == 1
     below_tips = np.array([[0.5, 0.015, 0.05 - 0.03]])   # under the fingertips (depth 2 cm): not closed on
     assert hand_sweep_hits(below_tips, row, sweep_m=0.0, others=np.array([True])) == 0
+
+
+def test_oracle_grasps_a_flat_key_and_retries_where_its_first_pass_finds_nothing():
+    from dataclasses import replace
+
+    from sbgrasp.envs.grasp_env import IsolatedGraspEnv
+    from sbgrasp.grasp import transform_grasp_array
+
+    env = IsolatedGraspEnv(objects=["key"], with_segmentation=True)
+    try:
+        obs, _ = env.reset(seed=3, options={"object": "key", "pose_index": 0})
+        inp = _inp(env, obs)
+        top = max(o.T_world_obj[2, 3] for o in inp.privileged)
+        assert top < 0.01  # lying flat: 3 mm thick
+        grasps = OracleDetector().detect(inp)
+        assert len(grasps) > 0
+        world = transform_grasp_array(grasps, inp.T_world_cam)
+        tips_z = world[:, 15] + world[:, 3] * world[:, 10]  # t_z + depth x (approach)_z, R[2, 0] = row[10]
+        assert np.all(tips_z >= inp.workspace_min_m[2] + 0.001)  # fingertips above the table
+        deep = replace(OracleDetector().sampler, min_depth_m=0.004)  # the old bar: 4 mm of pad past the point
+        assert len(OracleDetector(sampler=deep, retry_sampler=replace(deep, num_seeds=400)).detect(inp)) == 0
+        hopeless = replace(OracleDetector().sampler, min_quality=1.01)  # no contact is that antipodal
+        assert len(OracleDetector(sampler=hopeless, retry_sampler=None).detect(inp)) == 0
+        assert len(OracleDetector(sampler=hopeless).detect(inp)) > 0  # the second pass finds them
+    finally:
+        env.close()
