@@ -14,7 +14,8 @@ table test and the model-free CD; False switches both off), ``weights`` / ``seg_
 ``read`` (``"grid"`` / ``"angle_head"``: how (angle, depth) are read, default from the
 checkpoint's training losses, see :func:`sbgrasp.nn.decode.decode_options`), ``min_seeds`` (keep at least this many seeds, the most probably graspable, when fewer pass
 the graspable threshold; default 32), ``all_seeds`` (one grasp per seed, every seed: what
-the AP evaluation uses, ``sbgrasp.evaluation.predict``).
+the AP evaluation uses, ``sbgrasp.evaluation.predict``), ``crop_margin_m`` (the margin of the
+network-input crop around the foreground, metres; default 0.02 as in training).
 
 Preprocessing (matches the training samples of :class:`sbgrasp.data.GraspDataset`): the
 depth cloud in the camera frame; the points inside the workspace box that lie more than
@@ -183,7 +184,7 @@ class LearnedDetector:
     def __init__(self, variant: str = "full", strategy: str = "plain", collision_detection: bool = True,
                  weights=None, seg_weights=None, threads: int | None = None, seed: int = 0, name: str | None = None,
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
-                 read: str | None = None):
+                 read: str | None = None, crop_margin_m: float = MARGIN_M):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -202,6 +203,9 @@ class LearnedDetector:
         self.seed = int(seed)
         self.min_seeds = int(min_seeds)
         self.all_seeds = bool(all_seeds)
+        self.crop_margin_m = float(crop_margin_m)
+        if not 0.0 <= self.crop_margin_m <= 0.5:
+            raise ValueError(f"crop_margin_m must be in [0, 0.5] m, got {crop_margin_m!r}")
         from sbgrasp.nn.decode import READ_MODES, decode_options
 
         self.decode = decode_options(self.config)
@@ -222,7 +226,7 @@ class LearnedDetector:
 
         t0 = time.perf_counter()
         rng = np.random.default_rng([self.seed, max(0, int(inp.trial)), max(0, int(inp.attempt))])
-        scene, cd_cloud = _clouds(inp, 0.01, MARGIN_M, TABLE_BAND_M)  # one pass over the depth image
+        scene, cd_cloud = _clouds(inp, 0.01, self.crop_margin_m, TABLE_BAND_M)  # one pass over the depth image
         pts = _sample(scene, self.config.num_points, rng)
         t1 = time.perf_counter()
         if len(pts) == 0:
