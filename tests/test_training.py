@@ -187,3 +187,68 @@ def test_loader_workers_give_the_same_training(tiny_data, tmp_path):
         runs[w] = [json.loads(x)["loss"] for x in (out / "losses.jsonl").read_text().splitlines()
                    if json.loads(x)["kind"] == "iter"]
     assert len(runs[0]) == 4 and runs[0] == pytest.approx(runs[1], rel=1e-5)
+
+
+def test_single_object_crops_cut_the_sample_to_one_object(tiny_data):
+    from sbgrasp.data.dataset import GraspDataset, SampleConfig
+
+    with pytest.raises(ValueError, match="single_object_crop_p"):
+        SampleConfig(single_object_crop_p=1.5)
+    base = dict(num_points=2000, augment=False, seed=0)
+    pile = GraspDataset(tiny_data, "train", SampleConfig(**base))
+    single = GraspDataset(tiny_data, "train", SampleConfig(**base, single_object_crop_p=1.0))
+    again = GraspDataset(tiny_data, "train", SampleConfig(**base, single_object_crop_p=1.0))
+    narrower = 0
+    for i in range(min(4, len(pile))):
+        a, b = pile[i], single[i]
+        np.testing.assert_array_equal(b["point_clouds"], again[i]["point_clouds"])  # deterministic
+        objects_a = set(np.unique(a["cloud_labels"])) - {0}
+        objects_b = set(np.unique(b["cloud_labels"])) - {0}
+        assert objects_b <= objects_a
+        ext_a = np.ptp(a["point_clouds"][:, :2], axis=0).prod()
+        ext_b = np.ptp(b["point_clouds"][:, :2], axis=0).prod()
+        assert ext_b <= ext_a + 1e-9
+        narrower += (len(objects_b) < len(objects_a)) or (ext_b < 0.9 * ext_a)
+    assert narrower > 0  # some pile holds more than one object, and its crop shrank to one
+
+
+def test_init_starts_from_given_weights_and_checks_their_config(tiny_data, tmp_path):
+    from sbgrasp.nn.checkpoint import CheckpointError, load_checkpoint
+    from sbgrasp.training.trainer import train
+
+    first = tmp_path / "first"
+    train(_tc(tiny_data, first, epochs=1, max_frames=1, augment=False))
+    w0, _ = load_checkpoint(first / "final.pt", variant="baseline", preset="tiny")
+    tuned = tmp_path / "tuned"
+    s = train(_tc(tiny_data, tuned, epochs=1, max_frames=1, augment=False, lr=1e-9, init=str(first / "final.pt"),
+                  single_object_crop_p=0.5))
+    w1, meta = load_checkpoint(tuned / "final.pt", variant="baseline", preset="tiny")
+    for (k, a), b in zip(w0.state_dict().items(), w1.state_dict().values()):
+        if a.dtype.is_floating_point and "running" not in k and "num_batches" not in k:
+            assert torch.allclose(a, b, atol=1e-5), k  # a ~zero learning rate keeps the initial weights
+    assert meta["extra"]["train"]["init"] == str(first / "final.pt")
+    assert meta["extra"]["sample"]["single_object_crop_p"] == 0.5 and s["epochs"] == 1
+    fresh = tmp_path / "fresh"
+    train(_tc(tiny_data, fresh, epochs=1, max_frames=1, augment=False, lr=1e-9))
+    w2, _ = load_checkpoint(fresh / "final.pt", variant="baseline", preset="tiny")
+    assert any(not torch.allclose(a, b) for a, b in zip(w1.state_dict().values(), w2.state_dict().values())
+               if a.dtype.is_floating_point)  # a random init is another model
+    with pytest.raises(CheckpointError, match="expected 'full'"):
+        train(_tc(tiny_data, tmp_path / "other", model="full", epochs=1, max_frames=1, init=str(first / "final.pt")))
+    full = tmp_path / "full"
+    train(_tc(tiny_data, full, model="full", epochs=1, max_frames=1))
+    with pytest.raises(CheckpointError, match="--init"):  # the same variant, another config (no MsCG)
+        train(_tc(tiny_data, tmp_path / "nomscg", model="full", mscg=False, epochs=1, max_frames=1,
+                  init=str(full / "final.pt")))
+
+
+def test_cli_train_checks_init_and_single_object_crops(tiny_data, tmp_path, capsys):
+    from sbgrasp.cli import main
+
+    args = ["train", "--model", "baseline", "--preset", "tiny", "--data", str(tiny_data), "--epochs", "1",
+            "--max-frames", "1", "--no-progress"]
+    assert main(args + ["--out", str(tmp_path / "a"), "--init", str(tmp_path / "nope.pt")]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
+    assert main(args + ["--out", str(tmp_path / "b"), "--single-object-crops", "2"]) == 2
+    assert "--single-object-crops" in capsys.readouterr().err
+    assert main(args + ["--out", str(tmp_path / "c"), "--single-object-crops", "0.5"]) == 0

@@ -60,7 +60,11 @@ class SampleConfig:
     clean_depth: sample from the clean render instead of the noisy one; seed;
     compact_labels: return ``grasp_mu_code`` (uint8 codes of the label mu grid, 0 = no grasp)
     with float16 widths / tolerances instead of float32 ``grasp_mu`` / widths / tolerances
-    (the same labels, 4x less memory to remap, copy and collate: what the trainer uses).
+    (the same labels, 4x less memory to remap, copy and collate: what the trainer uses);
+    single_object_crop_p: the share of samples whose crop is the box of one object drawn at random
+    (at least ``SINGLE_CROP_MIN_POINTS`` visible points) +- the margin instead of the whole pile's:
+    the small, densely sampled crops of an object lying alone in the cell (0: never; the default
+    draws nothing extra, so samples stay what they were).
     """
 
     num_points: int = 20000
@@ -76,14 +80,19 @@ class SampleConfig:
     clean_depth: bool = False
     seed: int = 0
     compact_labels: bool = False
+    single_object_crop_p: float = 0.0
 
     def __post_init__(self):
         if self.label_frame not in ("camera", "object"):
             raise ValueError(f"label_frame must be 'camera' or 'object', got {self.label_frame!r}")
+        if not 0.0 <= self.single_object_crop_p <= 1.0:
+            raise ValueError(f"single_object_crop_p must be in [0, 1], got {self.single_object_crop_p!r}")
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+
+SINGLE_CROP_MIN_POINTS = 50  # an object needs this many visible points to be a single-object crop
 
 _TEMPLATE_CACHE: dict = {}
 
@@ -211,7 +220,13 @@ class GraspDataset:
         rng = self.rng(index)
         frame = self.ds.load_frame(sid, f)
         pts, lab = frame.cloud(clean=cfg.clean_depth)
-        box = workspace_box(pts, lab, frame.T_world_cam, cfg.workspace_margin_m)
+        crop_labels = lab
+        if cfg.single_object_crop_p > 0 and rng.random() < cfg.single_object_crop_p:
+            ids, counts = np.unique(lab[lab > 0], return_counts=True)
+            ids = ids[counts >= SINGLE_CROP_MIN_POINTS]
+            if len(ids):
+                crop_labels = (lab == rng.choice(ids)).astype(lab.dtype)
+        box = workspace_box(pts, crop_labels, frame.T_world_cam, cfg.workspace_margin_m)
         mask = in_box(pts, frame.T_world_cam, box)
         pts, lab = pts[mask], lab[mask]
         ncm_choice = None

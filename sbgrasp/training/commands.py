@@ -32,6 +32,10 @@ def register(subparsers) -> None:
                    help="DataLoader worker processes (default 0: load in-process)")
     t.add_argument("--device", default="cpu", help="torch device, e.g. cuda (default cpu)")
     t.add_argument("--keep-epochs", action="store_true", help="also keep each epoch's model as OUT/epoch_NNN.pt")
+    t.add_argument("--single-object-crops", type=float, default=0.0, metavar="P",
+                   help="share of samples cropped to one object's box instead of the pile's (default 0)")
+    t.add_argument("--init", default=None, metavar="CHECKPOINT",
+                   help="start from these weights (same model config) instead of a random init; ignored by --resume")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=_train)
 
@@ -72,12 +76,20 @@ def _train(args) -> int:
             raise UserError(f"--device {args.device}: CUDA is not available on this machine (torch "
                             f"{torch.__version__}); use --device cpu")
 
+    if not 0.0 <= args.single_object_crops <= 1.0:
+        raise UserError(f"--single-object-crops must be in [0, 1], got {args.single_object_crops}")
+    if args.init is not None:
+        from pathlib import Path
+
+        if not Path(args.init).is_file():
+            raise UserError(f"--init {args.init}: no such checkpoint file")
     epochs = args.epochs if args.epochs is not None else {"paper": 18, "cpu": 6, "tiny": 2}[args.preset]
     tc = TrainConfig(model=args.model, preset=args.preset, data=args.data, out=args.out, epochs=epochs,
                      batch_size=args.batch_size, lr=args.lr, seed=args.seed, mscg=not args.no_mscg,
                      sbl=not args.no_sbl, ncm=not args.no_ncm, max_frames=args.max_frames, threads=args.threads,
                      progress=not args.no_progress, keep_epochs=args.keep_epochs,
-                     workers=args.workers, device=args.device)
+                     workers=args.workers, device=args.device, single_object_crop_p=args.single_object_crops,
+                     init=args.init)
     try:
         s = train(tc, resume=args.resume)
     except CheckpointError as exc:  # a user error (exit 2), in one short line: torch's text runs to a paragraph

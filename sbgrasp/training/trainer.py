@@ -66,6 +66,8 @@ class TrainConfig:
     stop_after: int | None = None  # stop this invocation after that many epochs (tests: a simulated interruption)
     keep_epochs: bool = False     # also keep every epoch's model as OUT/epoch_NNN.pt (validation curves)
     overrides: dict = field(default_factory=dict)  # extra ModelConfig overrides
+    single_object_crop_p: float = 0.0  # share of samples cropped to one object (SampleConfig)
+    init: str | None = None       # start from these weights (a checkpoint of the same model config), not at random
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -195,7 +197,8 @@ class Trainer:
 
         sc = SampleConfig(num_points=mcfg.num_points, ncm=bool(mcfg.ncm and mcfg.variant == "full"),
                           grasp_points_per_object=self.tc.grasp_points_per_object, seed=self.tc.seed,
-                          augment=self.tc.augment, compact_labels=True)
+                          augment=self.tc.augment, compact_labels=True,
+                          single_object_crop_p=float(self.tc.single_object_crop_p))
         ds = GraspDataset(self.tc.data, "train", sc)
         if len(ds) == 0:
             raise ValueError(f"dataset {self.tc.data} has no training frames")
@@ -242,6 +245,12 @@ class Trainer:
             start_epoch = int(ex["epoch"]) + 1
             wall_before = float(ex.get("wall_time_s", 0.0))
             history = list(ex.get("history", []))
+        elif tc.init:
+            model, _ = load_checkpoint(tc.init, variant=mcfg.variant, preset=mcfg.preset, eval_mode=False)
+            if model.config != mcfg:
+                raise CheckpointError(f"--init {tc.init} has another model config than this run; "
+                                      "use weights trained with the same model and switches")
+            meta = {}
         else:
             model = build_model(mcfg)
             meta = {}
