@@ -78,13 +78,19 @@ def main(argv=None) -> int:
             z = pts[inds] @ T[2, :3] + T[2, 3]
             print(_line(f.stem, prob, z < float(inp.workspace_min_m[2]) + TABLE_BAND_M, f", crop {len(cut)} points"))
     else:
-        from sbgrasp.data.dataset import GraspDataset, SampleConfig
+        from sbgrasp.data.dataset import GraspDataset, SampleConfig, in_box, workspace_box
 
-        ds = GraspDataset(args.data, args.split, replace(SampleConfig(), augment=False, ncm=False))
+        sc = replace(SampleConfig(), num_points=det.config.num_points, augment=False, ncm=False)
+        ds = GraspDataset(args.data, args.split, sc)
         for i in np.linspace(0, len(ds) - 1, max(1, args.frames)).astype(int):
             s = ds[int(i)]
+            frame = ds.ds.load_frame(s["scene_id"], s["frame"])
+            pts, lab = frame.cloud(clean=False)
+            crop = int(in_box(pts, frame.T_world_cam, workspace_box(pts, lab, frame.T_world_cam,
+                                                                    sc.workspace_margin_m)).sum())
             prob, inds = _rate(det, s["point_clouds"])
-            print(_line(f"{s['scene_id']} frame {s['frame']}", prob, s["cloud_labels"][inds] == 0))
+            print(_line(f"{s['scene_id']} frame {s['frame']}", prob, s["cloud_labels"][inds] == 0,
+                        f", crop {crop} points"))
     return 0
 
 
