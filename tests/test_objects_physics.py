@@ -183,3 +183,22 @@ def test_every_stable_pose_rests(world, shipped_catalogue):
             except AssertionError as exc:
                 failures.append(str(exc).splitlines()[0])
     assert not failures, "\n".join(failures)
+
+
+def test_mass_floor_raises_only_lighter_objects_and_scales_their_inertia(shipped_catalogue):
+    from sbgrasp.sim.world import PhysicsConfig, World
+
+    def dynamics(floor, name):
+        with World(PhysicsConfig(min_object_mass_kg=floor)) as w:
+            body = w.load_object(shipped_catalogue.get(name).urdf_path, (0, 0, 1))
+            mass, _, inertia = w.pb.getDynamicsInfo(body, -1)[:3]
+            return mass, np.asarray(inertia), np.asarray(w.pb.getDynamicsInfo(body, -1)[3])
+
+    m0, i0, c0 = dynamics(0.0, "plastic_nut")       # 1 g as built
+    m1, i1, c1 = dynamics(0.005, "plastic_nut")
+    assert m0 == pytest.approx(0.001) and m1 == pytest.approx(0.005)
+    np.testing.assert_allclose(i1, 5 * i0, rtol=1e-6)
+    np.testing.assert_allclose(c1, c0)               # centre of mass kept
+    heavy0, hi0, _ = dynamics(0.0, "mug")
+    heavy1, hi1, _ = dynamics(0.005, "mug")
+    assert heavy1 == heavy0 and np.array_equal(hi1, hi0)

@@ -118,7 +118,7 @@ class Rehearsal:
         id_map = {}
         for obj in objects:
             pos, orn = real.getBasePositionAndOrientation(obj.body_id)
-            new = cell.world.load_urdf(obj.urdf_path, (0.0, 0.0, -5.0 - len(id_map)))
+            new = cell.world.load_object(obj.urdf_path, (0.0, 0.0, -5.0 - len(id_map)))
             pb.resetBasePositionAndOrientation(new, pos, orn)
             lin, ang = real.getBaseVelocity(obj.body_id)
             pb.resetBaseVelocity(new, lin, ang)

@@ -198,7 +198,7 @@ class SceneBuilder:
         # mesh inertia: measured, the mesh inertia let the 5 g cube squirt out of the grip in 12 of 20
         # seeded known-good grasps (20 of 20 hold with the default); mass and centre of mass still
         # come from the URDF
-        return self.cell.world.load_urdf(info.urdf_path, position, quat)
+        return self.cell.world.load_object(info.urdf_path, position, quat)
 
     def _settle_and_prune(self, objects: list[SceneObject], max_s: float) -> tuple[list[SceneObject], list[dict], float]:
         world = self.cell.world

@@ -27,7 +27,10 @@ class PhysicsConfig:
     dt_s: simulation time step; solver_iterations: constraint solver iterations per step;
     gravity_m_s2: gravity along world -z; erp / contact_erp: error reduction;
     contact_slop_m: allowed penetration; default_lateral_friction: friction of the
-    table and of objects without their own value; restitution of everything.
+    table and of objects without their own value; restitution of everything;
+    min_object_mass_kg: objects (:meth:`World.load_object`) lighter than this are simulated at
+    this mass, their inertia scaled alike (0: as built; an 80 N grip on a 1 g part is a stiff
+    contact that the solver may resolve by flinging the part).
     """
 
     dt_s: float = 1.0 / 1000.0
@@ -41,6 +44,7 @@ class PhysicsConfig:
     restitution: float = 0.0
     enable_cone_friction: bool = True
     deterministic_overlapping_pairs: bool = True
+    min_object_mass_kg: float = 0.0
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -119,6 +123,18 @@ class World:
             )
         except pybullet.error as exc:
             raise RuntimeError(f"PyBullet could not load {path}: {exc}") from exc
+
+    def load_object(self, path: str | Path, position=(0.0, 0.0, 0.0), orientation_xyzw=(0.0, 0.0, 0.0, 1.0)) -> int:
+        """Load a graspable object's URDF (:meth:`load_urdf`), raised to ``physics.min_object_mass_kg``
+        when lighter (base link; inertia scaled by the same factor, centre of mass kept)."""
+        body = self.load_urdf(path, position, orientation_xyzw)
+        floor = float(self.physics.min_object_mass_kg)
+        if floor > 0:
+            mass, _, inertia = self.pb.getDynamicsInfo(body, -1)[:3]
+            if 0 < mass < floor:
+                k = floor / mass
+                self.pb.changeDynamics(body, -1, mass=floor, localInertiaDiagonal=[k * float(v) for v in inertia])
+        return body
 
     def remove_body(self, body_id: int) -> None:
         self.pb.removeBody(body_id)
