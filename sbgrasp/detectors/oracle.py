@@ -13,7 +13,7 @@ its numbers are an upper reference, never a detector result.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -96,6 +96,16 @@ def hand_sweep_hits(points_world: np.ndarray, row_world: np.ndarray, sweep_m: fl
     return int(hits.sum())
 
 
+# exact geometry: a slab may use the whole stroke down to a 4 mm margin (a 95 mm box in the 100 mm
+# jaws), and the fingertips may end just above the table (1.5 mm) with 1 mm of pad past the grasp
+# point: a 3 mm key lying flat (pads touching the table lightly are no collision in the cell)
+ORACLE_SAMPLER = SamplerConfig(num_seeds=80, max_collision_points=0, min_quality=0.9, unseen_contact_quality=0.0,
+                               min_width_margin_m=0.004, min_depth_m=0.001)
+# where that finds no grasp (a pitcher on its side: its rim and handle are ~1 % of its surface):
+# five times the seeds and the antipodal sampler's quality bar
+ORACLE_RETRY_SAMPLER = replace(ORACLE_SAMPLER, num_seeds=400, min_quality=0.8)
+
+
 @dataclass
 class OracleDetector:
     """Ground-truth-geometry grasp sampler (privileged: marked as such in every result).
@@ -109,17 +119,8 @@ class OracleDetector:
     name: str = "oracle"
     spacing_m: float = 0.003
     seed: int = 0
-    # exact geometry: a slab may use the whole stroke down to a 4 mm margin (a 95 mm box in the 100 mm jaws)
-    # and the fingertips may end just above the table (1.5 mm) with 1 mm of pad past the grasp
-    # point: a 3 mm key lying flat (the pads touching the table lightly are no collision in the cell)
-    sampler: SamplerConfig = field(default_factory=lambda: SamplerConfig(
-        num_seeds=80, max_collision_points=0, min_quality=0.9, unseen_contact_quality=0.0, min_width_margin_m=0.004,
-        min_depth_m=0.001))
-    # where the first pass finds no grasp (a pitcher on its side: its rim and handle are ~1 % of its
-    # surface), a second pass with five times the seeds and the antipodal sampler's quality bar
-    retry_sampler: SamplerConfig | None = field(default_factory=lambda: SamplerConfig(
-        num_seeds=400, max_collision_points=0, min_quality=0.8, unseen_contact_quality=0.0, min_width_margin_m=0.004,
-        min_depth_m=0.001))
+    sampler: SamplerConfig = field(default_factory=lambda: ORACLE_SAMPLER)
+    retry_sampler: SamplerConfig | None = field(default_factory=lambda: ORACLE_RETRY_SAMPLER)
     collision_aware: bool = True
     sweep_m: float = 0.10
     torque_scale_kg_m: float = 0.03
@@ -142,13 +143,13 @@ class OracleDetector:
         table_z = float(inp.workspace_min_m[2])
         above = points[:, 2] > table_z + 0.001
         rng = np.random.default_rng([self.seed, max(inp.trial, 0), max(inp.attempt, 0)])
-        grasps_world = np.zeros((0, 17))
-        for cfg in (self.sampler, self.retry_sampler):
-            if cfg is None or len(grasps_world):
-                continue
-            grasps_world = sample_grasps(points, normals, table_z, rng, cfg, seed_mask=above, object_ids=obj_ids)
-            if len(grasps_world):
-                grasps_world = self.rerank(grasps_world, points, com, mass, obj_ids)
+        def candidates(cfg: SamplerConfig) -> np.ndarray:
+            g = sample_grasps(points, normals, table_z, rng, cfg, seed_mask=above, object_ids=obj_ids)
+            return self.rerank(g, points, com, mass, obj_ids) if len(g) else g
+
+        grasps_world = candidates(self.sampler)
+        if not len(grasps_world) and self.retry_sampler is not None:
+            grasps_world = candidates(self.retry_sampler)
         return transform_grasp_array(grasps_world, np.linalg.inv(inp.T_world_cam))
 
     def rerank(self, grasps_world: np.ndarray, points: np.ndarray, com: dict, mass: dict,
