@@ -355,3 +355,37 @@ def test_crop_margin_sets_the_network_input_crop(observation, tiny_weights, monk
     narrow, _ = real(inp, 0.01, learned.MARGIN_M, learned.TABLE_BAND_M)
     wide, _ = real(inp, 0.01, 0.1, learned.TABLE_BAND_M)
     assert len(wide) > len(narrow)  # a wider box holds more of the table
+
+
+def _script(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_seed_calibration_rates_every_seed_of_saved_observations_and_training_frames(
+        observation, tiny_weights, tmp_path, capsys):
+    from sbgrasp.data.primitives import build_tiny_dataset
+    from sbgrasp.detectors.remote import save_observation
+
+    cal = _script("seed_calibration")
+    assert cal.main(["--obs", str(tmp_path / "empty"), "--weights", str(tiny_weights["baseline"])]) == 2
+    assert "no observations" in capsys.readouterr().err
+    save_observation(tmp_path / "obs" / "trial0000_attempt00.npz", _inp(observation))
+    assert cal.main(["--obs", str(tmp_path / "obs"), "--weights", str(tiny_weights["baseline"])]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    import re
+
+    n, table, objects, passed = map(int, re.search(
+        r"seeds (\d+), on the table (\d+) .*on objects (\d+) .*pass (\d+)", line).groups())
+    assert table + objects == n and table > 0 and objects > 0  # a clutter pile on a table
+    assert passed == n  # the test weights call every seed graspable
+    data = build_tiny_dataset(tmp_path / "tiny")
+    assert cal.main(["--data", str(data), "--frames", "2", "--weights", str(tiny_weights["baseline"])]) == 0
+    rows = [x for x in capsys.readouterr().out.splitlines() if "frame" in x]
+    assert len(rows) == 2 and all("crop" in r and "pass" in r for r in rows)

@@ -252,3 +252,12 @@ def test_cli_train_checks_init_and_single_object_crops(tiny_data, tmp_path, caps
     assert main(args + ["--out", str(tmp_path / "b"), "--single-object-crops", "2"]) == 2
     assert "--single-object-crops" in capsys.readouterr().err
     assert main(args + ["--out", str(tmp_path / "c"), "--single-object-crops", "0.5"]) == 0
+
+
+def test_resume_ignores_init(tiny_data, tmp_path):
+    from sbgrasp.training.trainer import train
+
+    out = tmp_path / "run"
+    train(_tc(tiny_data, out, epochs=2, stop_after=1))
+    s = train(_tc(tiny_data, out, epochs=2, init=str(tmp_path / "missing.pt")), resume=True)  # never read
+    assert s["epochs"] == 2 and (out / "final.pt").is_file()
