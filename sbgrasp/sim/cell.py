@@ -24,8 +24,12 @@ from sbgrasp.sim.world import PhysicsConfig, World
 
 
 def default_physics() -> PhysicsConfig:
-    """The physics the harness uses; chosen by measurement (see README, "Physics settings")."""
-    return PhysicsConfig(dt_s=1.0 / 240.0, solver_iterations=150)
+    """The physics the harness uses; chosen by measurement (see README, "Physics settings").
+
+    Parts lighter than 5 g (the plastic nut and bolt) are simulated at 5 g: at their built mass
+    the 80 N grip flings them off the table (README, "Mass floor").
+    """
+    return PhysicsConfig(dt_s=1.0 / 240.0, solver_iterations=150, min_object_mass_kg=0.005)
 
 
 @dataclass(frozen=True)
