@@ -224,6 +224,9 @@ def test_config_highlights_tolerate_layouts():
     assert dict(config_highlights(flat)) == {"physics dt": "1/1000 s (1 ms)", "solver iterations": "50",
                                              "camera noise": "kinect"}
     assert config_highlights({}) == []
+    floors = [dict(config_highlights({"env": {"cell": {"physics": {"min_object_mass_kg": v}}}}))
+              for v in (0.005, 0.0)]
+    assert floors == [{"object mass floor": "5 g"}, {"object mass floor": "none"}]
 
 
 def test_trials_layer_never_imports_the_simulator():

@@ -101,6 +101,9 @@ def config_highlights(config: dict) -> list[tuple[str, str]]:
     it = _find_setting(env, ("solver_iterations", "num_solver_iterations", "numSolverIterations"), "physics")
     if it is not None:
         out.append(("solver iterations", short(it)))
+    floor = _find_setting(env, ("min_object_mass_kg",), "physics")
+    if isinstance(floor, (int, float)):
+        out.append(("object mass floor", f"{1000 * floor:g} g" if floor > 0 else "none"))
     force = _find_setting(env, ("grip_force_n", "grip_force", "force_n"), "gripper")
     if force is not None:
         out.append(("grip force", f"{force} N" if isinstance(force, (int, float)) else short(force)))
