@@ -89,6 +89,26 @@ def test_update_merge_speed_keeps_the_slower_ratio_per_probe_and_the_reference_q
     assert main(["bench", "check", str(tmp_path / "m"), "--against", str(ref)]) == 0
 
 
+def test_update_new_quality_takes_the_run_quality_and_still_merges_speed(tmp_path):
+    from sbgrasp.cli import main
+
+    ref_figs = {"suite": "ci", "created": "old", "quality": {"q": 1}, "settings": {"cell": "old"},
+                "speed": {"reference_s": 1.0, "probes": {"a": {"seconds": 4, "ratio": 4.0}}}}
+    run_figs = {"suite": "ci", "created": "new", "quality": {"q": 2}, "settings": {"cell": "new"},
+                "speed": {"reference_s": 0.5, "probes": {"a": {"seconds": 1, "ratio": 2.0}}}}
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "figures.json").write_text(json.dumps(run_figs))
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps(ref_figs))
+    assert main(["bench", "update", str(tmp_path / "m"), "--why", "cell change", "--reference", str(ref),
+                 "--new-quality"]) == 2
+    assert main(["bench", "update", str(tmp_path / "m"), "--why", "cell change", "--reference", str(ref),
+                 "--merge-speed", "--new-quality"]) == 0
+    out = json.loads(ref.read_text())
+    assert out["quality"] == {"q": 2} and out["settings"] == {"cell": "new"} and out["created"] == "new"
+    assert out["speed"]["probes"]["a"]["ratio"] == 4.0 and out["speed"]["merged_from"] == ["old", "new"]
+
+
 def test_sign_flip_p():
     from sbgrasp.bench.check import sign_flip_p
 

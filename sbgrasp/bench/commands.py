@@ -30,6 +30,9 @@ def register(sub) -> None:
                    help="keep the reference's quality and AP figures and take, per speed probe, the larger "
                         "ratio of the reference's and this run's: a speed reference for several machine "
                         "types (CPUs differ in how fast the reference workload runs next to the probes)")
+    u.add_argument("--new-quality", action="store_true",
+                   help="with --merge-speed: take this run's quality and AP figures and settings (an intended "
+                        "change moved them) and still keep, per speed probe, the larger ratio")
     u.set_defaults(func=update_cmd)
     b.set_defaults(func=needs_subcommand(b))
 
@@ -109,8 +112,12 @@ def update_cmd(args) -> int:
     if args.reference:
         check_output_file(args.reference, "--reference")
     path = _reference_path(figures["suite"], args.reference)
+    if args.new_quality and not args.merge_speed:
+        raise UserError("--new-quality goes with --merge-speed (without it the whole run becomes the reference)")
     if args.merge_speed:
         ref = merge_speed(_existing_reference(path), figures)
+        if args.new_quality:
+            ref = {**figures, "speed": ref["speed"]}
     else:
         ref = dict(figures)
     ref["why"] = args.why
