@@ -67,6 +67,15 @@ def test_cli_check_exit_codes(tmp_path, capsys):
     assert json.loads(ref.read_text())["why"] == "test"
 
 
+def _run_and_reference(tmp_path, run_figs: dict, ref_figs: dict):
+    """A bench run folder tmp_path/m holding ``run_figs`` and a reference file holding ``ref_figs``."""
+    (tmp_path / "m").mkdir()
+    (tmp_path / "m" / "figures.json").write_text(json.dumps(run_figs))
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps(ref_figs))
+    return ref
+
+
 def test_update_merge_speed_keeps_the_slower_ratio_per_probe_and_the_reference_quality(tmp_path):
     from sbgrasp.cli import main
 
@@ -75,10 +84,7 @@ def test_update_merge_speed_keeps_the_slower_ratio_per_probe_and_the_reference_q
     run_figs = {"suite": "ci", "created": "new", "quality": {}, "settings": {"kept": False},
                 "speed": {"reference_s": 0.5, "probes": {"a": {"seconds": 1, "ratio": 2.0}, "b": {"seconds": 1, "ratio": 2.0},
                                                          "c": {"seconds": 1, "ratio": 3.0}}}}
-    (tmp_path / "m").mkdir()
-    (tmp_path / "m" / "figures.json").write_text(json.dumps(run_figs))
-    ref = tmp_path / "ref.json"
-    ref.write_text(json.dumps(ref_figs))
+    ref = _run_and_reference(tmp_path, run_figs, ref_figs)
     assert main(["bench", "update", str(tmp_path / "m"), "--why", "two machine types", "--reference", str(ref),
                  "--merge-speed"]) == 0
     out = json.loads(ref.read_text())
@@ -96,10 +102,7 @@ def test_update_new_quality_takes_the_run_quality_and_still_merges_speed(tmp_pat
                 "speed": {"reference_s": 1.0, "probes": {"a": {"seconds": 4, "ratio": 4.0}}}}
     run_figs = {"suite": "ci", "created": "new", "quality": {"q": 2}, "settings": {"cell": "new"},
                 "speed": {"reference_s": 0.5, "probes": {"a": {"seconds": 1, "ratio": 2.0}}}}
-    (tmp_path / "m").mkdir()
-    (tmp_path / "m" / "figures.json").write_text(json.dumps(run_figs))
-    ref = tmp_path / "ref.json"
-    ref.write_text(json.dumps(ref_figs))
+    ref = _run_and_reference(tmp_path, run_figs, ref_figs)
     assert main(["bench", "update", str(tmp_path / "m"), "--why", "cell change", "--reference", str(ref),
                  "--new-quality"]) == 2
     assert main(["bench", "update", str(tmp_path / "m"), "--why", "cell change", "--reference", str(ref),
