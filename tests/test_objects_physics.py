@@ -202,3 +202,15 @@ def test_mass_floor_raises_only_lighter_objects_and_scales_their_inertia(shipped
     heavy0, hi0, _ = dynamics(0.0, "mug")
     heavy1, hi1, _ = dynamics(0.005, "mug")
     assert heavy1 == heavy0 and np.array_equal(hi1, hi0)
+
+
+def test_the_shipped_cell_simulates_parts_under_5_g_at_5_g(shipped_catalogue):
+    """The cell's default physics lifts the nut (1 g) and the bolt (3.6 g) to 5 g, nothing else."""
+    from sbgrasp.sim.cell import CellConfig
+    from sbgrasp.sim.world import World
+
+    with World(CellConfig().physics) as w:
+        masses = {name: w.pb.getDynamicsInfo(w.load_object(shipped_catalogue.get(name).urdf_path, (0, i, 1)), -1)[0]
+                  for i, name in enumerate(("plastic_nut", "plastic_bolt", "mug"))}
+    assert masses["plastic_nut"] == pytest.approx(0.005) and masses["plastic_bolt"] == pytest.approx(0.005)
+    assert masses["mug"] == pytest.approx(shipped_catalogue.get("mug").mass_kg)
