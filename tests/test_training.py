@@ -261,3 +261,30 @@ def test_resume_ignores_init(tiny_data, tmp_path):
     train(_tc(tiny_data, out, epochs=2, stop_after=1))
     s = train(_tc(tiny_data, out, epochs=2, init=str(tmp_path / "missing.pt")), resume=True)  # never read
     assert s["epochs"] == 2 and (out / "final.pt").is_file()
+
+
+def test_export_keeps_the_lineage_of_fine_tuned_weights(tiny_data, tmp_path):
+    from sbgrasp.nn.checkpoint import load_checkpoint
+    from sbgrasp.training.export import export
+    from sbgrasp.training.trainer import train
+
+    weights = tmp_path / "weights"
+    first = tmp_path / "first"
+    train(_tc(tiny_data, first, epochs=1, max_frames=1, augment=False))
+    shipped = export(first, "baseline", weights_dir=weights)  # a run folder: final.pt + final.json
+    base_rec = json.loads((weights / "baseline_tiny.json").read_text())
+    assert base_rec["epochs"] == 1 and "init_from" not in base_rec
+    tuned = tmp_path / "tuned"
+    train(_tc(tiny_data, tuned, epochs=2, max_frames=1, augment=False, lr=1e-4, seed=3, init=str(shipped)))
+    copy = tmp_path / "committed_copy.pt"  # a checkpoint file alone, as committed under checkpoints/
+    copy.write_bytes((tuned / "final.pt").read_bytes())
+    export(copy, "baseline", weights_dir=weights)  # replaces the weights it was tuned from
+    rec = json.loads((weights / "baseline_tiny.json").read_text())
+    assert rec["epochs"] == 2 and rec["train"]["seed"] == 3 and rec["train"]["init"] == str(shipped)
+    assert rec["init_from"]["epochs"] == 1 and rec["init_from"]["train"]["seed"] == 0  # the replaced stage
+    assert rec["final_losses"]["loss"] > 0 and len(rec["epoch_times_s"]) == 2
+    m1, _ = load_checkpoint(weights / "baseline_tiny.pt")
+    m2, _ = load_checkpoint(tuned / "final.pt")
+    assert all(torch.equal(a, b) for a, b in zip(m1.state_dict().values(), m2.state_dict().values()))
+    with pytest.raises(FileNotFoundError, match="neither"):
+        export(tmp_path / "nope", "baseline", weights_dir=weights)

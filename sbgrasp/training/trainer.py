@@ -356,21 +356,33 @@ class Trainer:
         epoch = history[-1]["epoch"] if history else -1
         extra = self._extra(epoch, history, wall, sc, steps)
         save_checkpoint(self.out / FINAL, model, dataset_manifest_hash=mhash, extra=extra)
-        summary = {
-            "model": self.tc.model, "preset": self.tc.preset, "config": model.config.to_dict(),
-            "train": self.tc.to_dict(), "sample": sc.to_dict(), "dataset_manifest_hash": mhash,
-            "dataset": str(self.tc.data), "epochs": epoch + 1, "steps_per_epoch": steps,
-            "first_epoch_losses": {k: v for k, v in history[0].items() if k != "kind"} if history else {},
-            "final_losses": extra["final_losses"], "wall_time_s": wall,
-            "epoch_times_s": [h["epoch_time_s"] for h in history],
-        }
-        try:
-            from sbgrasp import __version__ as v
-        except Exception:  # pragma: no cover
-            v = "unknown"
-        summary["sbgrasp_version"] = str(v)
+        summary = run_summary(model.config.to_dict(), mhash, extra)
         (self.out / "final.json").write_text(json.dumps(summary, indent=1, default=str))
         return summary
+
+
+def run_summary(model_config: dict, manifest_hash: str, extra: dict) -> dict:
+    """The ``final.json`` summary of a run from its model config and checkpoint ``extra``
+    (training and sampling configs, per-epoch history, steps per epoch, wall time in s)."""
+    history = [h for h in extra.get("history", []) if h.get("kind", "epoch") == "epoch"]
+    train_cfg = extra.get("train", {})
+    summary = {
+        "model": train_cfg.get("model", model_config.get("variant")), "preset": model_config.get("preset"),
+        "config": model_config, "train": train_cfg, "sample": extra.get("sample", {}),
+        "dataset_manifest_hash": manifest_hash, "dataset": str(train_cfg.get("data", "")),
+        "epochs": (history[-1]["epoch"] + 1) if history else 0, "steps_per_epoch": extra.get("steps_per_epoch"),
+        "first_epoch_losses": {k: v for k, v in history[0].items() if k != "kind"} if history else {},
+        "final_losses": extra.get("final_losses", {k: v for k, v in (history[-1] if history else {}).items()
+                                                   if k not in ("kind", "epoch")}),
+        "wall_time_s": extra.get("wall_time_s"),
+        "epoch_times_s": [h["epoch_time_s"] for h in history],
+    }
+    try:
+        from sbgrasp import __version__ as v
+    except Exception:  # pragma: no cover
+        v = "unknown"
+    summary["sbgrasp_version"] = str(v)
+    return summary
 
 
 def train(tc: TrainConfig, resume: bool = False) -> dict:
