@@ -11,7 +11,8 @@ report exists is not run again). Then ``OUT/tables.md``: Table 1 (AP_S / AP_M / 
 mean per split: top 20, 5 per object) and Table 2 (AP, AP_0.8, AP_0.4 per split: top 50, 10 per
 object), plus ``OUT/tables.json`` with the same numbers and seconds per frame. ``--pair A,B``
 adds B - A for AP / AP_S / AP_M / AP_L over all test frames, paired frame by frame, with a
-two-sided sign-flip permutation p-value (the regression check's test).
+two-sided sign-flip permutation p-value (the regression check's test), and the ratio of mean
+AP_S (B / A) with a paired bootstrap interval over frames.
 """
 
 from __future__ import annotations
@@ -76,10 +77,11 @@ def tables(rows: list[tuple[str, dict]], notes: dict[str, str]) -> str:
 
 
 def pair_rows(reports: dict, pairs: list[str]) -> list[str]:
-    from sbgrasp.trials.stats import sign_flip_p
+    from sbgrasp.trials.stats import bootstrap_ratio_ci, sign_flip_p
 
     lines = ["", "## Paired differences (all test frames, B - A; two-sided sign-flip p)", "",
-             "| B vs A | AP | AP_S | AP_M | AP_L |", "|---|---|---|---|---|"]
+             "AP_S B / A: the ratio of mean AP_S, with a paired bootstrap 95 % interval over frames", "",
+             "| B vs A | AP | AP_S | AP_M | AP_L | AP_S B / A [95 % CI] |", "|---|---|---|---|---|---|"]
     for pair in pairs:
         a, b = pair.split(",")
         if reports[a].get("data_dir") != reports[b].get("data_dir"):
@@ -93,6 +95,8 @@ def pair_rows(reports: dict, pairs: list[str]) -> list[str]:
             d = [fb[k][fig] - fa[k][fig] for k in keys]
             p = sign_flip_p(d, alternative="two-sided")
             cells.append(f"{sum(d) / len(d):+.1f} (p {p:.3f})")
+        r, lo, hi = bootstrap_ratio_ci([fb[k]["AP_S"] for k in keys], [fa[k]["AP_S"] for k in keys])
+        cells.append(f"{r:.2f} [{lo:.2f}, {hi:.2f}]")
         lines.append(f"| {b} vs {a} | " + " | ".join(cells) + " |")
     return lines
 

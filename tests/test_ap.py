@@ -150,3 +150,27 @@ def test_eval_ap_runs_a_detector_on_the_test_frames_and_resumes(tiny, tmp_path, 
     assert again["frames_predicted_now"] == 0 and again["frames"] == len(want)
     with pytest.raises(ValueError, match="privileged"):
         predict_dataset("oracle", tiny["data"], tmp_path / "o", splits=("seen",))
+
+
+def test_ap_tables_pair_rows_give_paired_differences_and_the_ap_s_ratio():
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "ap_tables.py"
+    spec = importlib.util.spec_from_file_location("ap_tables", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    def report(ap_s):
+        return {"data_dir": "d", "per_frame": [{"scene_id": i, "frame": 0, "AP": 10.0, "AP_S": s, "AP_M": 5.0,
+                                                "AP_L": 7.0} for i, s in enumerate(ap_s)]}
+
+    a = report([2.0, 4.0, 6.0, 8.0] * 5)
+    b = report([3.0, 6.0, 9.0, 12.0] * 5)  # 1.5x on every frame
+    lines = mod.pair_rows({"a": a, "b": b}, ["a,b"])
+    row = lines[-1].split("|")
+    assert row[1].strip() == "b vs a" and row[2].strip().startswith("+0.0")
+    assert row[3].strip().startswith("+2.5") and float(row[3].split("p ")[1].rstrip(") ")) < 0.05
+    assert row[6].strip() == "1.50 [1.50, 1.50]"  # the ratio of mean AP_S, every resample the same
+    with pytest.raises(SystemExit, match="different datasets"):
+        mod.pair_rows({"a": a, "b": dict(b, data_dir="other")}, ["a,b"])
