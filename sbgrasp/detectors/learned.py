@@ -15,7 +15,9 @@ table test and the model-free CD; False switches both off), ``weights`` / ``seg_
 checkpoint's training losses, see :func:`sbgrasp.nn.decode.decode_options`), ``min_seeds`` (keep at least this many seeds, the most probably graspable, when fewer pass
 the graspable threshold; default 32), ``all_seeds`` (one grasp per seed, every seed: what
 the AP evaluation uses, ``sbgrasp.evaluation.predict``), ``crop_margin_m`` (the margin of the
-network-input crop around the foreground, metres; default 0.02 as in training).
+network-input crop around the foreground, metres; default 0.02 as in training), ``fg_height_m``
+(points higher than this above the table are the foreground that places the crop, metres;
+default ``FG_HEIGHT_M``).
 
 Preprocessing (matches the training samples of :class:`sbgrasp.data.GraspDataset`): the
 depth cloud in the camera frame; the points inside the workspace box that lie more than
@@ -55,6 +57,7 @@ MARGIN_M = 0.02
 TABLE_BAND_M = 0.004  # points this close to the table plane are the table (d435 noise ~1 mm at 0.6 m)
 DEFAULT_MIN_SEEDS = 32
 TABLE_CLEARANCE_M = 0.0015  # fingertips at least this far above the table (the antipodal sampler's figure)
+FG_HEIGHT_M = 0.01          # foreground: points more than this above the table plane
 MIN_DEPTH_M = 0.004         # a depth-shortened grasp keeps at least this much fingertip past its point
 
 _MODEL_CACHE: dict = {}
@@ -114,7 +117,7 @@ def _sample(scene: np.ndarray, num_points: int, rng: np.random.Generator) -> np.
     return scene[rng.choice(len(scene), num_points, replace=len(scene) < num_points)]
 
 
-def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg_height_m: float = 0.01,
+def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg_height_m: float = FG_HEIGHT_M,
                margin_m: float = MARGIN_M) -> tuple[np.ndarray, np.ndarray]:
     """``(sampled (num_points, 3), cut (n, 3))`` camera-frame clouds of an observation: the
     network input and the cloud it was drawn from (see the module doc)."""
@@ -124,7 +127,7 @@ def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg
 
 def collision_cloud(inp: DetectorInput, table_band_m: float = TABLE_BAND_M) -> np.ndarray:
     """Camera-frame points of the whole workspace box, less the table band (for the model-free CD)."""
-    return _clouds(inp, 0.01, MARGIN_M, table_band_m)[1]
+    return _clouds(inp, FG_HEIGHT_M, MARGIN_M, table_band_m)[1]
 
 
 def _world_grasps(grasps: np.ndarray, inp: DetectorInput):
@@ -184,7 +187,7 @@ class LearnedDetector:
     def __init__(self, variant: str = "full", strategy: str = "plain", collision_detection: bool = True,
                  weights=None, seg_weights=None, threads: int | None = None, seed: int = 0, name: str | None = None,
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
-                 read: str | None = None, crop_margin_m: float = MARGIN_M):
+                 read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -206,6 +209,9 @@ class LearnedDetector:
         self.crop_margin_m = float(crop_margin_m)
         if not 0.0 <= self.crop_margin_m <= 0.5:
             raise ValueError(f"crop_margin_m must be in [0, 0.5] m, got {crop_margin_m!r}")
+        self.fg_height_m = float(fg_height_m)
+        if not 0.0 <= self.fg_height_m <= 0.2:
+            raise ValueError(f"fg_height_m must be in [0, 0.2] m, got {fg_height_m!r}")
         from sbgrasp.nn.decode import READ_MODES, decode_options
 
         self.decode = decode_options(self.config)
@@ -226,7 +232,7 @@ class LearnedDetector:
 
         t0 = time.perf_counter()
         rng = np.random.default_rng([self.seed, max(0, int(inp.trial)), max(0, int(inp.attempt))])
-        scene, cd_cloud = _clouds(inp, 0.01, self.crop_margin_m, TABLE_BAND_M)  # one pass over the depth image
+        scene, cd_cloud = _clouds(inp, self.fg_height_m, self.crop_margin_m, TABLE_BAND_M)  # one pass over the depth image
         pts = _sample(scene, self.config.num_points, rng)
         t1 = time.perf_counter()
         if len(pts) == 0:
