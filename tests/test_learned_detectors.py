@@ -335,23 +335,28 @@ def test_importing_the_learned_module_first_keeps_the_builtin_detectors():
     assert out.stdout.strip().endswith("antipodal")
 
 
-def test_crop_margin_sets_the_network_input_crop(observation, tiny_weights, monkeypatch):
+def test_crop_margin_and_foreground_height_set_the_network_input_crop(observation, tiny_weights, monkeypatch):
     import sbgrasp.detectors.learned as learned
 
     with pytest.raises(ValueError, match="crop_margin_m"):
         _detector("baseline", tiny_weights, crop_margin_m=-0.01)
+    with pytest.raises(ValueError, match="fg_height_m"):
+        _detector("baseline", tiny_weights, fg_height_m=-0.001)
     seen = []
     real = learned._clouds
 
     def spy(inp, fg_height_m, margin_m, table_band_m):
-        seen.append(margin_m)
+        seen.append((fg_height_m, margin_m))
         return real(inp, fg_height_m, margin_m, table_band_m)
 
     monkeypatch.setattr(learned, "_clouds", spy)
     inp = _inp(observation)
     _detector("baseline", tiny_weights).inner.detect(inp)
-    _detector("baseline", tiny_weights, crop_margin_m=0.1).inner.detect(inp)
-    assert seen == [learned.MARGIN_M, 0.1]
+    _detector("baseline", tiny_weights, crop_margin_m=0.1, fg_height_m=0.03).inner.detect(inp)
+    assert seen == [(learned.FG_HEIGHT_M, learned.MARGIN_M), (0.03, 0.1)]
+    above_all, _ = real(inp, 0.19, learned.MARGIN_M, learned.TABLE_BAND_M)
+    default, _ = real(inp, learned.FG_HEIGHT_M, learned.MARGIN_M, learned.TABLE_BAND_M)
+    assert len(above_all) > len(default)  # no foreground: the crop falls back to the whole workspace
     narrow, _ = real(inp, 0.01, learned.MARGIN_M, learned.TABLE_BAND_M)
     wide, _ = real(inp, 0.01, 0.1, learned.TABLE_BAND_M)
     assert len(wide) > len(narrow)  # a wider box holds more of the table
