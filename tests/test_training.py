@@ -288,3 +288,12 @@ def test_export_keeps_the_lineage_of_fine_tuned_weights(tiny_data, tmp_path):
     assert all(torch.equal(a, b) for a, b in zip(m1.state_dict().values(), m2.state_dict().values()))
     with pytest.raises(FileNotFoundError, match="neither"):
         export(tmp_path / "nope", "baseline", weights_dir=weights)
+
+
+def test_export_records_repository_paths_relative_to_the_root():
+    from sbgrasp.training.export import REPO_ROOT, _portable
+
+    rec = {"dataset": str(REPO_ROOT / "runs" / "large"), "train": {"out": "/elsewhere/run", "lr": 3e-4},
+           "list": [str(REPO_ROOT / "checkpoints" / "x.pt"), "runs/default"]}
+    assert _portable(rec) == {"dataset": "runs/large", "train": {"out": "/elsewhere/run", "lr": 3e-4},
+                              "list": ["checkpoints/x.pt", "runs/default"]}

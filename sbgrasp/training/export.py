@@ -18,10 +18,26 @@ import sys
 from pathlib import Path
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
-_HEAVY_KEYS = ("dataset_manifest",)  # repeated per stage; the hash and config stay in the stage's own record
+REPO_ROOT = WEIGHTS_DIR.parent.parent
+_HEAVY_KEYS = ("dataset_manifest",)  # the earlier stage's full dataset manifest; its hash stays in the record
 
 
-def _init_record(init, weights_dir: Path) -> dict | None:
+def _portable(obj):
+    """``obj`` with every absolute path string inside the repository made relative to its root,
+    so that a shipped record names ``runs/large``, not the folder of the machine that trained it."""
+    if isinstance(obj, dict):
+        return {k: _portable(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_portable(v) for v in obj]
+    if isinstance(obj, str) and obj.startswith("/"):
+        try:
+            return str(Path(obj).relative_to(REPO_ROOT))
+        except ValueError:
+            return obj
+    return obj
+
+
+def _init_record(init) -> dict | None:
     """The summary of the weights a run started from (``--init``), with their own lineage."""
     from sbgrasp.nn.checkpoint import load_checkpoint
     from sbgrasp.training.trainer import run_summary
@@ -30,7 +46,7 @@ def _init_record(init, weights_dir: Path) -> dict | None:
         return None
     path = Path(init)
     if not path.is_absolute() and not path.is_file():
-        candidate = weights_dir.parent.parent / path  # relative to the repository root
+        candidate = REPO_ROOT / path  # relative to the repository root
         path = candidate if candidate.is_file() else path
     sidecar = path.with_suffix(".json")
     if sidecar.is_file():
@@ -38,7 +54,7 @@ def _init_record(init, weights_dir: Path) -> dict | None:
     elif path.is_file():
         model, meta = load_checkpoint(path)
         rec = run_summary(model.config.to_dict(), meta.get("dataset_manifest_hash", ""), meta.get("extra", {}))
-        rec["init_from"] = _init_record(rec["train"].get("init"), weights_dir)
+        rec["init_from"] = _init_record(rec["train"].get("init"))
     else:
         return {"file": str(init), "missing": True}
     rec = {k: v for k, v in rec.items() if k not in _HEAVY_KEYS}
@@ -68,7 +84,7 @@ def export(source, name: str, weights_dir=WEIGHTS_DIR) -> Path:
                                        "scenes_done": m.get("scenes_done"), "timing_s": m.get("timing_s")}
     init = summary.get("train", {}).get("init")
     if init:  # read before the weights it names may be overwritten below
-        summary["init_from"] = _init_record(init, weights_dir)
+        summary["init_from"] = _init_record(init)
     weights_dir.mkdir(parents=True, exist_ok=True)
     out = weights_dir / f"{name}_{model.config.preset}.pt"
     save_checkpoint(out, model, dataset_manifest_hash=meta.get("dataset_manifest_hash", ""),
@@ -77,7 +93,8 @@ def export(source, name: str, weights_dir=WEIGHTS_DIR) -> Path:
     out.chmod(0o644)  # the atomic writer's temp file is private; shipped weights must be readable
     summary["file"] = out.name
     summary["file_bytes"] = out.stat().st_size
-    (weights_dir / f"{name}_{model.config.preset}.json").write_text(json.dumps(summary, indent=1, default=str))
+    (weights_dir / f"{name}_{model.config.preset}.json").write_text(json.dumps(_portable(summary), indent=1,
+                                                                               default=str))
     return out
 
 
