@@ -362,6 +362,27 @@ def test_crop_margin_and_foreground_height_set_the_network_input_crop(observatio
     assert len(wide) > len(narrow)  # a wider box holds more of the table
 
 
+def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(observation, tiny_weights):
+    from sbgrasp.detectors.learned import _world_grasps
+
+    with pytest.raises(ValueError, match="upright_power"):
+        _detector("baseline", tiny_weights, upright_power=-1.0)
+    inp = _inp(observation)
+
+    def upright(g):
+        return -_world_grasps(g, inp)[1][:, 2, 0]
+
+    plain = _detector("baseline", tiny_weights).inner.detect(inp)
+    up = _detector("baseline", tiny_weights, upright_power=32.0).inner.detect(inp)
+    _check(plain), _check(up)
+    assert upright(up).mean() > upright(plain).mean() + 0.05
+    assert upright(up[:10]).min() > 0.9  # the best hands point (nearly) straight down
+    fitted = _detector("baseline", tiny_weights, fit_width=True).inner.detect(inp)
+    _check(fitted)
+    assert fitted[:, 1].max() <= plain[:, 1].max() + 1e-9  # never wider than the network's opening
+    assert fitted[:, 1].min() < plain[:, 1].min() - 0.005   # narrowed to the points between the jaws
+
+
 def _script(name):
     import importlib.util
     from pathlib import Path

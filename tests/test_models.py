@@ -8,7 +8,8 @@ import torch
 
 from sbgrasp.grasp import DEPTH_BINS_M, MAX_WIDTH_M, generate_views, rotation_from_approach, validate_grasp_array
 from sbgrasp.nn.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from sbgrasp.nn.collision import CollisionConfig, ModelFreeCollisionDetector, filter_collisions, voxel_downsample
+from sbgrasp.nn.collision import (CollisionConfig, ModelFreeCollisionDetector, filter_collisions, fit_width_to_points,
+                                  voxel_downsample)
 from sbgrasp.nn.decode import decode_predictions
 from sbgrasp.nn.heads import rotation_from_approach_torch
 from sbgrasp.nn.losses import (dummy_grasp_labels, grasp_loss, sbl_bin_edges, sbl_bin_index, sbl_histogram,
@@ -479,6 +480,29 @@ def test_collision_detector_cases():
     vox = voxel_downsample(cloud, 0.01)
     assert len(vox) < len(cloud)
     assert filter_collisions(np.zeros((0, 17)), cloud).shape == (0, 17)
+
+
+def test_fit_width_to_points_narrows_to_the_points_between_the_fingers():
+    cube = _box_points((0.0, 0.0, 0.6), (0.015, 0.015, 0.015))  # 3 cm cube, top face z = 0.585
+    table = _box_points((0.0, 0.0, 0.62), (0.15, 0.15, 0.002), step=0.005)
+    cloud = np.concatenate([cube, table])
+    wide = _grasp_row((0.0, 0.0, 0.585), width=0.10, depth=0.02)
+    tight = _grasp_row((0.0, 0.0, 0.585), width=0.035, depth=0.02)  # already narrower than the fit
+    air = _grasp_row((0.1, -0.1, 0.5), width=0.08, depth=0.02)
+    out = fit_width_to_points(np.stack([wide, tight, air]), cube, clearance_m=0.005)
+    y_axis = wide[4:13].reshape(3, 3)[:, 1]
+    span = np.abs(cube @ y_axis).max()  # the cube's half-extent along the jaws' closing axis
+    assert out[0, 1] == pytest.approx(2 * span + 0.01, abs=0.003)
+    assert 0.039 < out[0, 1] < 0.10
+    assert out[1, 1] == tight[1] and out[2, 1] == air[1]  # never widened; nothing between: unchanged
+    np.testing.assert_array_equal(np.delete(out, 1, axis=1), np.delete(np.stack([wide, tight, air]), 1, axis=1))
+    # the narrowed grasp still passes the CD and is not empty
+    collide, empty = ModelFreeCollisionDetector(cloud, CollisionConfig()).detect(out[:1])
+    assert not collide[0] and not empty[0]
+    # off centre by 1 cm along the closing axis: the opening covers the far side of the cube
+    off = _grasp_row(tuple(np.array([0.0, 0.0, 0.585]) + 0.01 * y_axis), width=0.10, depth=0.02)
+    assert fit_width_to_points(off[None], cube)[0, 1] > out[0, 1] + 0.015
+    assert fit_width_to_points(np.zeros((0, 17)), cube).shape == (0, 17)
 
 
 # ------------------------------------------------------------------ checkpoints

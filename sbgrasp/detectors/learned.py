@@ -187,7 +187,8 @@ class LearnedDetector:
     def __init__(self, variant: str = "full", strategy: str = "plain", collision_detection: bool = True,
                  weights=None, seg_weights=None, threads: int | None = None, seed: int = 0, name: str | None = None,
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
-                 read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M):
+                 read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
+                 fit_width: bool = False, upright_power: float = 0.0):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -197,6 +198,10 @@ class LearnedDetector:
         self.variant = variant
         self.strategy = strategy
         self.collision_detection = bool(collision_detection)
+        self.fit_width = bool(fit_width)
+        self.upright_power = float(upright_power)
+        if not 0.0 <= self.upright_power <= 100.0:
+            raise ValueError(f"upright_power must be in [0, 100], got {upright_power!r}")
         self.collision_config = collision_config
         self.model, self.meta = _load(weights or weights_path(variant), variant)
         self.config = self.model.config
@@ -223,6 +228,15 @@ class LearnedDetector:
         self.name = name or (variant if strategy == "plain" else f"{variant}+{strategy}")
         self.last_timing: dict[str, float] = {}
 
+    def _view_weights(self, inp: DetectorInput):
+        """(1, V) tensor: ``upright ** upright_power`` of each of the model's views (camera frame;
+        approach = -view; upright = -approach_z in the world frame, clipped to [0, 1])."""
+        import torch
+
+        views = self.model.approach.views.double().numpy()                   # (V, 3) camera frame
+        up = (views @ np.asarray(inp.T_world_cam, dtype=np.float64)[:3, :3].T)[:, 2]  # world view z
+        return torch.from_numpy(np.clip(up, 0.0, 1.0) ** self.upright_power).float().unsqueeze(0)
+
     def detect(self, inp: DetectorInput) -> np.ndarray:
         import torch
 
@@ -241,9 +255,11 @@ class LearnedDetector:
             return np.zeros((0, 17))
         x = torch.from_numpy(pts.astype(np.float32)).unsqueeze(0)
         graspable_only = not self.all_seeds
+        view_weights = self._view_weights(inp) if self.upright_power > 0 else None
         with torch.no_grad():
             pred = predict_with_sampling(self.model, x, self.strategy, seg_model=self.seg_model,
-                                         graspable_only=graspable_only, min_seeds=self.min_seeds)
+                                         graspable_only=graspable_only, min_seeds=self.min_seeds,
+                                         view_weights=view_weights)
         t2 = time.perf_counter()
         # float64 rows, widths clipped in float64 (a float32 0.1 reads 0.1000000015)
         grasps, seeds = decode_candidates(pred, graspable_only=graspable_only, min_seeds=self.min_seeds,
@@ -251,6 +267,10 @@ class LearnedDetector:
         grasps[:, WIDTH] = np.clip(grasps[:, WIDTH], 0.0, 0.1)
         self.last_strategy_used = int(pred["strategy_used"][0])
         counts = {"seeds": int(len(np.unique(seeds))), "candidates": int(len(grasps))}
+        if self.fit_width and len(grasps):
+            from sbgrasp.nn.collision import fit_width_to_points
+
+            grasps = fit_width_to_points(grasps, cd_cloud)
         t3 = time.perf_counter()
         if self.collision_detection and len(grasps):
             from sbgrasp.nn.collision import ModelFreeCollisionDetector
@@ -263,6 +283,12 @@ class LearnedDetector:
                 ok = ~collide & ~empty
                 grasps, seeds = grasps[ok], seeds[ok]
             counts["cd_ok"] = int(len(grasps))
+        if self.upright_power > 0 and len(grasps):
+            from sbgrasp.grasp import SCORE
+
+            grasps = np.array(grasps, dtype=np.float64)
+            _, R, _ = _world_grasps(grasps, inp)
+            grasps[:, SCORE] *= np.clip(-R[:, 2, 0], 0.0, 1.0) ** self.upright_power
         grasps = best_per_seed(grasps, seeds)
         counts["grasps"] = int(len(grasps))
         t4 = time.perf_counter()

@@ -114,3 +114,44 @@ def filter_collisions(grasps: np.ndarray, scene_points: np.ndarray, config: Coll
     collide, empty = ModelFreeCollisionDetector(scene_points, config).detect(g)
     keep = ~collide & (~empty if drop_empty else True)
     return g[keep]
+
+
+def fit_width_to_points(grasps: np.ndarray, scene_points: np.ndarray, clearance_m: float | None = None,
+                        voxel_m: float = 0.002, finger_length_m: float = FINGER_LENGTH_M,
+                        chunk_elems: int = 1 << 22) -> np.ndarray:
+    """Narrow each grasp's jaw opening to what the points between its fingers need.
+
+    The points between the fingers (gripper frame ``depth - finger_length < x < depth``,
+    ``|z| < height / 2``, ``|y| <= width / 2``; scene cloud voxelised at ``voxel_m``, same frame as
+    the grasps) span ``|y| <= s``; the opening becomes ``min(width, 2 s + 2 clearance)`` (the one
+    opening definition, :func:`sbgrasp.grasp.jaw_opening`; ``clearance_m`` defaults to
+    ``JAW_CLEARANCE_M``). A grasp with no point between its fingers keeps its width (the CD's
+    empty test is what drops it). Narrowing never puts a point inside a finger or the palm:
+    every point between the old fingers lies inside the new ones' gap, so a grasp that passed
+    the CD still passes it. Returns a copy, (n, 17)."""
+    from sbgrasp.grasp import JAW_CLEARANCE_M
+
+    clearance = JAW_CLEARANCE_M if clearance_m is None else float(clearance_m)
+    g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17).copy()
+    n = len(g)
+    P = torch.from_numpy(voxel_downsample(scene_points, voxel_m)).float()
+    if n == 0 or len(P) == 0:
+        return g
+    R = torch.from_numpy(g[:, ROT].reshape(n, 3, 3)).float()
+    T = torch.from_numpy(g[:, TRANS]).float()
+    h = torch.from_numpy(g[:, HEIGHT]).float()[:, None]
+    d = torch.from_numpy(g[:, DEPTH]).float()[:, None]
+    w = torch.from_numpy(g[:, WIDTH]).float()[:, None]
+    span = np.full(n, -1.0)
+    step = max(1, int(chunk_elems) // len(P))
+    with torch.no_grad():
+        for s0 in range(0, n, step):
+            sl = slice(s0, s0 + step)
+            q = torch.einsum("nk,gkj->gnj", P, R[sl]) - torch.einsum("gk,gkj->gj", T[sl], R[sl])[:, None]
+            ay = q[..., 1].abs()
+            inside = (q[..., 2].abs() < h[sl] / 2) & (q[..., 0] > d[sl] - finger_length_m) & (q[..., 0] < d[sl]) \
+                & (ay <= w[sl] / 2)
+            span[sl] = torch.where(inside, ay, torch.full_like(ay, -1.0)).max(dim=1).values.double().numpy()
+    has = span >= 0
+    g[has, WIDTH] = np.minimum(g[has, WIDTH], 2.0 * span[has] + 2.0 * clearance)
+    return g

@@ -271,8 +271,12 @@ class GraspNetModel(nn.Module):
 
     def predict(self, points: torch.Tensor, seed_xyz: torch.Tensor, seed_features: torch.Tensor,
                 crop_xyz: torch.Tensor | None = None, graspable_only: bool = False,
-                min_seeds: int = 0) -> dict[str, torch.Tensor]:
+                min_seeds: int = 0, view_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Heads at given seed positions / features (used by OBS / FS with interpolated features).
+
+        ``view_weights (B, V)`` (inference): the top view of a seed is the argmax of its view
+        scores times these weights (a deployment preference, e.g. upright hands); ``view_scores``
+        stay the network's.
 
         ``graspable_only`` (inference, eval mode): crop and run the operation / tolerance heads
         only for the seeds decoding keeps (graspable argmax 1, topped up to ``min_seeds`` by
@@ -280,7 +284,8 @@ class GraspNetModel(nn.Module):
         the same ``graspable_only`` / ``min_seeds``, and much cheaper.
         """
         graspable, views = self.approach(seed_features)
-        inds, rot = top_view(views.detach(), self.approach.views)
+        ranked = views.detach() if view_weights is None else views.detach() * view_weights.to(views).unsqueeze(1)
+        inds, rot = top_view(ranked, self.approach.views)
         centers = seed_xyz if crop_xyz is None else crop_xyz
         if graspable_only:
             if self.training:

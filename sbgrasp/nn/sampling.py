@@ -67,12 +67,14 @@ def object_balanced_sample(points: torch.Tensor, instance: torch.Tensor, m: int)
 @torch.no_grad()
 def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", seg_model=None,
                           seg_labels: list[torch.Tensor] | None = None,
-                          graspable_only: bool = False, min_seeds: int = 0) -> dict[str, torch.Tensor]:
+                          graspable_only: bool = False, min_seeds: int = 0,
+                          view_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Run ``model`` (a ``GraspNetModel``) on ``points (B, N, 3)`` with the given seed strategy.
 
     ``seg_model`` (a ``SegNet``) is needed for fs / obs unless ``seg_labels`` (per-frame
     ``(N,)`` instance labels, -1 = background) are given. ``graspable_only`` is passed to
-    ``GraspNetModel.predict`` (crop only the seeds predicted graspable).
+    ``GraspNetModel.predict`` (crop only the seeds predicted graspable), and so is
+    ``view_weights (B, V)`` (the top view maximises view score x weight).
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown sampling strategy {strategy!r}; expected one of {STRATEGIES}")
@@ -106,7 +108,8 @@ def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", 
             seed_xyz = torch.where(keep, seed_xyz, new_xyz)
             seed_feats = torch.where(keep, seed_feats, new_feats)
             seed_inds = new_inds
-    out = model.predict(points, seed_xyz, seed_feats, graspable_only=graspable_only, min_seeds=min_seeds)
+    out = model.predict(points, seed_xyz, seed_feats, graspable_only=graspable_only, min_seeds=min_seeds,
+                        view_weights=view_weights)
     out["seed_inds"] = seed_inds
     out["strategy_used"] = used
     return out
