@@ -188,7 +188,7 @@ class LearnedDetector:
                  weights=None, seg_weights=None, threads: int | None = None, seed: int = 0, name: str | None = None,
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
-                 fit_width: bool = False, upright_power: float = 0.0):
+                 fit_width: bool | str = False, upright_power: float = 0.0):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -198,10 +198,19 @@ class LearnedDetector:
         self.variant = variant
         self.strategy = strategy
         self.collision_detection = bool(collision_detection)
-        self.fit_width = bool(fit_width)
+        if fit_width not in (False, True, "center"):
+            raise ValueError(f"fit_width must be false, true or 'center', got {fit_width!r}")
+        self.fit_width = fit_width
         self.upright_power = float(upright_power)
         if not 0.0 <= self.upright_power <= 100.0:
             raise ValueError(f"upright_power must be in [0, 100], got {upright_power!r}")
+        if isinstance(collision_config, dict):  # from the command line: --detector-arg collision_config='{...}'
+            from sbgrasp.nn.collision import CollisionConfig
+
+            try:
+                collision_config = CollisionConfig(**collision_config)
+            except TypeError as e:
+                raise ValueError(f"collision_config: {e}") from None
         self.collision_config = collision_config
         self.model, self.meta = _load(weights or weights_path(variant), variant)
         self.config = self.model.config
@@ -270,7 +279,7 @@ class LearnedDetector:
         if self.fit_width and len(grasps):
             from sbgrasp.nn.collision import fit_width_to_points
 
-            grasps = fit_width_to_points(grasps, cd_cloud)
+            grasps = fit_width_to_points(grasps, cd_cloud, center=self.fit_width == "center")
         t3 = time.perf_counter()
         if self.collision_detection and len(grasps):
             from sbgrasp.nn.collision import ModelFreeCollisionDetector

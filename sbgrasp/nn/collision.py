@@ -117,18 +117,21 @@ def filter_collisions(grasps: np.ndarray, scene_points: np.ndarray, config: Coll
 
 
 def fit_width_to_points(grasps: np.ndarray, scene_points: np.ndarray, clearance_m: float | None = None,
-                        voxel_m: float = 0.002, finger_length_m: float = FINGER_LENGTH_M,
+                        voxel_m: float = 0.002, finger_length_m: float = FINGER_LENGTH_M, center: bool = False,
                         chunk_elems: int = 1 << 22) -> np.ndarray:
-    """Narrow each grasp's jaw opening to what the points between its fingers need.
+    """Fit each grasp's jaws to the points between its fingers.
 
     The points between the fingers (gripper frame ``depth - finger_length < x < depth``,
     ``|z| < height / 2``, ``|y| <= width / 2``; scene cloud voxelised at ``voxel_m``, same frame as
-    the grasps) span ``|y| <= s``; the opening becomes ``min(width, 2 s + 2 clearance)`` (the one
-    opening definition, :func:`sbgrasp.grasp.jaw_opening`; ``clearance_m`` defaults to
-    ``JAW_CLEARANCE_M``). A grasp with no point between its fingers keeps its width (the CD's
-    empty test is what drops it). Narrowing never puts a point inside a finger or the palm:
-    every point between the old fingers lies inside the new ones' gap, so a grasp that passed
-    the CD still passes it. Returns a copy, (n, 17)."""
+    the grasps) span ``y_lo <= y <= y_hi``. Without ``center`` the jaws stay where they are and
+    the opening becomes ``min(width, 2 max(|y_lo|, |y_hi|) + 2 clearance)``: narrowing never puts a
+    point inside a finger or the palm (every point between the old fingers lies in the new
+    gap), so a grasp that passed the CD still passes it. With ``center`` the grasp point also
+    moves along the closing axis to the middle of the span and the opening becomes
+    ``min(width, y_hi - y_lo + 2 clearance)`` (the antipodal sampler's placement; run the CD
+    afterwards). ``clearance_m`` defaults to ``JAW_CLEARANCE_M`` (the one opening definition,
+    :func:`sbgrasp.grasp.jaw_opening`). A grasp with no point between its fingers is unchanged
+    (the CD's empty test drops it). Returns a copy, (n, 17)."""
     from sbgrasp.grasp import JAW_CLEARANCE_M
 
     clearance = JAW_CLEARANCE_M if clearance_m is None else float(clearance_m)
@@ -142,16 +145,25 @@ def fit_width_to_points(grasps: np.ndarray, scene_points: np.ndarray, clearance_
     h = torch.from_numpy(g[:, HEIGHT]).float()[:, None]
     d = torch.from_numpy(g[:, DEPTH]).float()[:, None]
     w = torch.from_numpy(g[:, WIDTH]).float()[:, None]
-    span = np.full(n, -1.0)
+    lo = np.full(n, np.inf)
+    hi = np.full(n, -np.inf)
     step = max(1, int(chunk_elems) // len(P))
     with torch.no_grad():
         for s0 in range(0, n, step):
             sl = slice(s0, s0 + step)
             q = torch.einsum("nk,gkj->gnj", P, R[sl]) - torch.einsum("gk,gkj->gj", T[sl], R[sl])[:, None]
-            ay = q[..., 1].abs()
+            y = q[..., 1]
             inside = (q[..., 2].abs() < h[sl] / 2) & (q[..., 0] > d[sl] - finger_length_m) & (q[..., 0] < d[sl]) \
-                & (ay <= w[sl] / 2)
-            span[sl] = torch.where(inside, ay, torch.full_like(ay, -1.0)).max(dim=1).values.double().numpy()
-    has = span >= 0
-    g[has, WIDTH] = np.minimum(g[has, WIDTH], 2.0 * span[has] + 2.0 * clearance)
+                & (y.abs() <= w[sl] / 2)
+            lo[sl] = torch.where(inside, y, torch.full_like(y, np.inf)).min(dim=1).values.double().numpy()
+            hi[sl] = torch.where(inside, y, torch.full_like(y, -np.inf)).max(dim=1).values.double().numpy()
+    has = np.isfinite(lo)
+    if center:
+        mid = 0.5 * (lo + hi)
+        Rn = g[:, ROT].reshape(n, 3, 3)
+        g[has, 13:16] += Rn[has, :, 1] * mid[has, None]
+        need = hi - lo
+    else:
+        need = 2.0 * np.maximum(np.abs(lo), np.abs(hi))
+    g[has, WIDTH] = np.minimum(g[has, WIDTH], need[has] + 2.0 * clearance)
     return g

@@ -11,7 +11,7 @@ centre offset (3, metres). ``forward(points (B, N, 3))`` returns
 labels, -1 = background / dropped, 0..K-1 = instances.
 
 Clustering (``mean_shift_cluster``): Gaussian mean shift on the votes ``xyz + offset`` of the
-foreground points (sigma 0.02 m, 10 iterations) from up to ``max_seeds`` evenly strided
+foreground points (sigma 0.02 m, up to 10 iterations, a seed stops once it moves < 10 um) from up to ``max_seeds`` evenly strided
 seeds, modes merged greedily within 0.05 m (densest first), every foreground point assigned
 to its nearest mode, clusters under 10 points dropped.
 """
@@ -82,14 +82,23 @@ class SegNet(nn.Module):
         return out
 
 
+def _gaussian_weights(a: torch.Tensor, b: torch.Tensor, b_sq: torch.Tensor, inv: float) -> torch.Tensor:
+    """``exp(-|a_i - b_j|^2 inv)``, ``(S, n)``, by the matrix-product form of the squared
+    distance (``b_sq = |b_j|^2``; coordinates centred by the caller), computed in place."""
+    d2 = torch.addmm((a * a).sum(-1, keepdim=True) + b_sq[None], a, b.T, alpha=-2.0)
+    return d2.clamp_min_(0.0).mul_(-inv).exp_()
+
+
 @torch.no_grad()
 def mean_shift_cluster(votes: torch.Tensor, sigma: float = 0.02, iters: int = 10, merge_radius: float = 0.05,
-                       min_points: int = 10, max_seeds: int = 512, max_votes: int = 4096) -> torch.Tensor:
+                       min_points: int = 10, max_seeds: int = 512, max_votes: int = 4096,
+                       tol_m: float = 1e-5) -> torch.Tensor:
     """Cluster ``votes (n, 3)``: labels ``(n,)`` int64, -1 for dropped points, else 0..K-1.
 
     Seeds = every ``ceil(n / max_seeds)``-th vote; each seed moves to the Gaussian-weighted
     mean of the votes (``exp(-d^2 / (2 sigma^2))``; at most ``max_votes`` evenly strided votes
-    are used as the density sample) for ``iters`` iterations; modes are merged greedily within
+    are used as the density sample) for ``iters`` iterations, or until it moves less than
+    ``tol_m`` (metres; a converged seed stays put); modes are merged greedily within
     ``merge_radius``, densest first; each vote goes to the nearest kept mode; clusters with
     fewer than ``min_points`` votes are dropped and the rest renumbered by size (largest 0).
     """
@@ -98,13 +107,21 @@ def mean_shift_cluster(votes: torch.Tensor, sigma: float = 0.02, iters: int = 10
     if n == 0:
         return torch.zeros(0, dtype=torch.long, device=dev)
     v = votes.float()
+    v = v - v.mean(dim=0, keepdim=True)  # small coordinates for the matrix-product distances
     sample = v[:: max(1, -(-n // max_votes))]
+    sample_sq = (sample * sample).sum(-1)
     seeds = v[:: max(1, -(-n // max_seeds))].clone()
     inv = 1.0 / (2.0 * sigma * sigma)
+    active = torch.arange(seeds.shape[0], device=dev)
     for _ in range(iters):
-        w = torch.exp(-(pairwise_distance(seeds[None], sample[None])[0] ** 2) * inv)  # (S, n')
-        seeds = (w @ sample) / w.sum(-1, keepdim=True).clamp_min(1e-12)
-    density = torch.exp(-(pairwise_distance(seeds[None], sample[None])[0] ** 2) * inv).sum(-1)
+        if active.numel() == 0:
+            break
+        cur = seeds[active]
+        w = _gaussian_weights(cur, sample, sample_sq, inv)  # (S', n')
+        new = (w @ sample) / w.sum(-1, keepdim=True).clamp_min(1e-12)
+        seeds[active] = new
+        active = active[(new - cur).norm(dim=-1) >= tol_m]
+    density = _gaussian_weights(seeds, sample, sample_sq, inv).sum(-1)
     order = torch.argsort(density, descending=True)
     seeds = seeds[order]
     dmat = pairwise_distance(seeds[None], seeds[None])[0]

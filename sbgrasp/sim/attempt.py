@@ -220,7 +220,9 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
                     continue
                 if other in scene_objects and force < cfg.pad_object_force_n:
                     continue
-            collision["with"] = "table" if other == cell.table_id else ("bin" if other == cell.bin_id else f"object {other}")
+            what = "table" if other == cell.table_id else ("bin" if other == cell.bin_id else f"object {other}")
+            part = "base" if link < 0 else pb.getJointInfo(robot, link)[12].decode()
+            collision["with"] = f"{what} ({part}, {force:.0f} N)"
             return True
         return False
 
@@ -242,7 +244,8 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
     if not completed:
         retreat(cell, cfg, back_to=path[0])
         timer.mark("motion")
-        return result("collision", collided_with=collision.get("with"), detail="hit the scene during the approach", flipped=flipped)
+        return result("collision", collided_with=collision.get("with"), flipped=flipped,
+                      detail=f"hit the scene during the approach: {collision.get('with')}")
 
     gripper.close(max_time_s=cfg.close_max_time_s)
     world.step(world.steps_for(cfg.hold_after_close_s))
