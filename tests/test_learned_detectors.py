@@ -379,8 +379,9 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
     assert upright(up[:10]).min() > 0.9  # the best hands point (nearly) straight down
     fitted = _detector("baseline", tiny_weights, fit_width=True).inner.detect(inp)
     _check(fitted)
-    assert fitted[:, 1].max() <= plain[:, 1].max() + 1e-9  # never wider than the network's opening
     assert fitted[:, 1].min() < plain[:, 1].min() - 0.005   # narrowed to the points between the jaws
+    with pytest.raises(ValueError, match="fit_width"):
+        _detector("baseline", tiny_weights, fit_width="wide")
 
 
 def _script(name):

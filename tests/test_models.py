@@ -482,26 +482,30 @@ def test_collision_detector_cases():
     assert filter_collisions(np.zeros((0, 17)), cloud).shape == (0, 17)
 
 
-def test_fit_width_to_points_narrows_to_the_points_between_the_fingers():
+def test_fit_width_to_points_sets_the_opening_from_the_points_in_reach():
     cube = _box_points((0.0, 0.0, 0.6), (0.015, 0.015, 0.015))  # 3 cm cube, top face z = 0.585
     table = _box_points((0.0, 0.0, 0.62), (0.15, 0.15, 0.002), step=0.005)
     cloud = np.concatenate([cube, table])
     wide = _grasp_row((0.0, 0.0, 0.585), width=0.10, depth=0.02)
-    tight = _grasp_row((0.0, 0.0, 0.585), width=0.035, depth=0.02)  # already narrower than the fit
+    tight = _grasp_row((0.0, 0.0, 0.585), width=0.02, depth=0.02)  # fingers would land on the cube
     air = _grasp_row((0.1, -0.1, 0.5), width=0.08, depth=0.02)
-    out = fit_width_to_points(np.stack([wide, tight, air]), cube, clearance_m=0.005)
+    rows = np.stack([wide, tight, air])
+    out = fit_width_to_points(rows, cube, clearance_m=0.005)
     y_axis = wide[4:13].reshape(3, 3)[:, 1]
     span = np.abs(cube @ y_axis).max()  # the cube's half-extent along the jaws' closing axis
     assert out[0, 1] == pytest.approx(2 * span + 0.01, abs=0.003)
-    assert 0.039 < out[0, 1] < 0.10
-    assert out[1, 1] == tight[1] and out[2, 1] == air[1]  # never widened; nothing between: unchanged
-    np.testing.assert_array_equal(np.delete(out, 1, axis=1), np.delete(np.stack([wide, tight, air]), 1, axis=1))
-    # the narrowed grasp still passes the CD and is not empty
-    collide, empty = ModelFreeCollisionDetector(cloud, CollisionConfig()).detect(out[:1])
-    assert not collide[0] and not empty[0]
-    # off centre by 1 cm along the closing axis: the opening covers the far side of the cube
+    assert out[1, 1] == pytest.approx(out[0, 1], abs=1e-6)  # narrowed and widened to the same opening
+    assert out[2, 1] == air[1]  # nothing in reach: unchanged
+    np.testing.assert_array_equal(np.delete(out, 1, axis=1), np.delete(rows, 1, axis=1))
+    collide, empty = ModelFreeCollisionDetector(cloud, CollisionConfig()).detect(out[:2])
+    assert not collide.any() and not empty.any()
+    # off centre by 1 cm along the closing axis: in place the opening covers the far side of the
+    # cube; centred, the grasp point moves back onto the cube's middle and the opening is tight
     off = _grasp_row(tuple(np.array([0.0, 0.0, 0.585]) + 0.01 * y_axis), width=0.10, depth=0.02)
     assert fit_width_to_points(off[None], cube)[0, 1] > out[0, 1] + 0.015
+    c = fit_width_to_points(off[None], cube, center=True)[0]
+    assert c[1] < out[0, 1] + 0.004
+    assert abs((c[13:16] - np.array([0.0, 0.0, 0.585])) @ y_axis) < 0.003
     assert fit_width_to_points(np.zeros((0, 17)), cube).shape == (0, 17)
 
 

@@ -117,22 +117,23 @@ def filter_collisions(grasps: np.ndarray, scene_points: np.ndarray, config: Coll
 
 
 def fit_width_to_points(grasps: np.ndarray, scene_points: np.ndarray, clearance_m: float | None = None,
-                        voxel_m: float = 0.002, finger_length_m: float = FINGER_LENGTH_M, center: bool = False,
-                        chunk_elems: int = 1 << 22) -> np.ndarray:
-    """Fit each grasp's jaws to the points between its fingers.
+                        voxel_m: float = 0.002, finger_length_m: float = FINGER_LENGTH_M,
+                        finger_width_m: float = FINGER_WIDTH_M, center: bool = False, chunk_elems: int = 1 << 22) -> np.ndarray:
+    """Fit each grasp's jaws to the points they would close on.
 
-    The points between the fingers (gripper frame ``depth - finger_length < x < depth``,
-    ``|z| < height / 2``, ``|y| <= width / 2``; scene cloud voxelised at ``voxel_m``, same frame as
-    the grasps) span ``y_lo <= y <= y_hi``. Without ``center`` the jaws stay where they are and
-    the opening becomes ``min(width, 2 max(|y_lo|, |y_hi|) + 2 clearance)``: narrowing never puts a
-    point inside a finger or the palm (every point between the old fingers lies in the new
-    gap), so a grasp that passed the CD still passes it. With ``center`` the grasp point also
-    moves along the closing axis to the middle of the span and the opening becomes
-    ``min(width, y_hi - y_lo + 2 clearance)`` (the antipodal sampler's placement; run the CD
-    afterwards). ``clearance_m`` defaults to ``JAW_CLEARANCE_M`` (the one opening definition,
-    :func:`sbgrasp.grasp.jaw_opening`). A grasp with no point between its fingers is unchanged
-    (the CD's empty test drops it). Returns a copy, (n, 17)."""
-    from sbgrasp.grasp import JAW_CLEARANCE_M
+    The points in the jaws' reach (gripper frame ``depth - finger_length < x < depth``,
+    ``|z| < height / 2``, ``|y| <= width / 2 + finger_width``: between the fingers or where a
+    finger would be; scene cloud voxelised at ``voxel_m``, same frame as the grasps) span
+    ``y_lo <= y <= y_hi``. Without ``center`` the jaws stay where they are and the opening
+    becomes ``2 max(|y_lo|, |y_hi|) + 2 clearance``; with ``center`` the grasp point moves along
+    the closing axis to the middle of the span and the opening becomes
+    ``y_hi - y_lo + 2 clearance`` (the antipodal sampler's placement). Either way the opening is
+    capped at ``MAX_WIDTH_M``: a network opening too narrow for the part it is on (a finger
+    would land on it) widens, one wider than needed narrows. ``clearance_m`` defaults to
+    ``JAW_CLEARANCE_M`` (the one opening definition, :func:`sbgrasp.grasp.jaw_opening`). A grasp
+    with no point in reach is unchanged (the CD's empty test drops it). Run the CD afterwards.
+    Returns a copy, (n, 17)."""
+    from sbgrasp.grasp import JAW_CLEARANCE_M, MAX_WIDTH_M
 
     clearance = JAW_CLEARANCE_M if clearance_m is None else float(clearance_m)
     g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17).copy()
@@ -154,16 +155,16 @@ def fit_width_to_points(grasps: np.ndarray, scene_points: np.ndarray, clearance_
             q = torch.einsum("nk,gkj->gnj", P, R[sl]) - torch.einsum("gk,gkj->gj", T[sl], R[sl])[:, None]
             y = q[..., 1]
             inside = (q[..., 2].abs() < h[sl] / 2) & (q[..., 0] > d[sl] - finger_length_m) & (q[..., 0] < d[sl]) \
-                & (y.abs() <= w[sl] / 2)
+                & (y.abs() <= w[sl] / 2 + finger_width_m)
             lo[sl] = torch.where(inside, y, torch.full_like(y, np.inf)).min(dim=1).values.double().numpy()
             hi[sl] = torch.where(inside, y, torch.full_like(y, -np.inf)).max(dim=1).values.double().numpy()
     has = np.isfinite(lo)
+    lo, hi = lo[has], hi[has]
     if center:
-        mid = 0.5 * (lo + hi)
-        Rn = g[:, ROT].reshape(n, 3, 3)
-        g[has, 13:16] += Rn[has, :, 1] * mid[has, None]
+        idx = np.flatnonzero(has)
+        g[idx, 13:16] += g[idx, ROT].reshape(-1, 3, 3)[:, :, 1] * (0.5 * (lo + hi))[:, None]
         need = hi - lo
     else:
         need = 2.0 * np.maximum(np.abs(lo), np.abs(hi))
-    g[has, WIDTH] = np.minimum(g[has, WIDTH], need[has] + 2.0 * clearance)
+    g[has, WIDTH] = np.minimum(MAX_WIDTH_M, need + 2.0 * clearance)
     return g
