@@ -188,7 +188,8 @@ class LearnedDetector:
                  weights=None, seg_weights=None, threads: int | None = None, seed: int = 0, name: str | None = None,
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
-                 fit_width: bool | str = False, upright_power: float = 0.0):
+                 fit_width: bool | str = False, upright_power: float = 0.0,
+                 hand_check: bool = False):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -202,6 +203,7 @@ class LearnedDetector:
             raise ValueError(f"fit_width must be false, true or 'center', got {fit_width!r}")
         self.fit_width = fit_width
         self.upright_power = float(upright_power)
+        self.hand_check = bool(hand_check)
         if not 0.0 <= self.upright_power <= 100.0:
             raise ValueError(f"upright_power must be in [0, 100], got {upright_power!r}")
         if isinstance(collision_config, dict):  # from the command line: --detector-arg collision_config='{...}'
@@ -290,6 +292,11 @@ class LearnedDetector:
             if len(grasps):
                 collide, empty = ModelFreeCollisionDetector(cd_cloud, self.collision_config).detect(grasps)
                 ok = ~collide & ~empty
+                grasps, seeds = grasps[ok], seeds[ok]
+            if self.hand_check and len(grasps):
+                from sbgrasp.detectors.sampler import hand_collisions
+
+                ok = ~hand_collisions(grasps, cd_cloud)
                 grasps, seeds = grasps[ok], seeds[ok]
             counts["cd_ok"] = int(len(grasps))
         if self.upright_power > 0 and len(grasps):

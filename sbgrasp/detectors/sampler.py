@@ -238,3 +238,43 @@ def _evaluate_seed(local, nloc, rots, p, table_z, cfg: SamplerConfig):
         if best is not None:
             return best
     return best
+
+
+def hand_collisions(grasps: np.ndarray, points: np.ndarray, max_points: int = 1, voxel_m: float = 0.003,
+                    chunk_elems: int = 1 << 22) -> np.ndarray:
+    """(n,) bool: the sampler's hand model of each grasp (17-float rows, same frame as ``points``)
+    holds more than ``max_points`` cloud points (voxelised at ``voxel_m``) in a finger or in the
+    palm.
+
+    Gripper frame (x approach, y closing, z finger height): each finger is
+    ``depth - PAD_LENGTH_M < x < depth``, ``width/2 < |y| < width/2 + PAD_THICKNESS_M``,
+    ``|z| < PAD_HALF_HEIGHT_M``; the palm and housing behind them
+    ``depth - PAD_LENGTH_M - PALM_DEPTH_M < x <= depth - PAD_LENGTH_M``, ``|y| < PALM_HALF_WIDTH_M``,
+    ``|z| < PALM_HALF_HEIGHT_M``: the geometric samplers' test, for grasps proposed elsewhere
+    (the GraspNet CD's palm is only as wide as the opening and 1 cm deep)."""
+    import torch
+
+    from sbgrasp.grasp import DEPTH, ROT, TRANS, WIDTH
+    from sbgrasp.nn.collision import voxel_downsample
+
+    g = np.asarray(grasps, dtype=np.float64).reshape(-1, GRASP_ARRAY_LEN)
+    n = len(g)
+    out = np.zeros(n, dtype=bool)
+    P = torch.from_numpy(voxel_downsample(points, voxel_m)).float()
+    if n == 0 or len(P) == 0:
+        return out
+    R = torch.from_numpy(g[:, ROT].reshape(n, 3, 3)).float()
+    T = torch.from_numpy(g[:, TRANS]).float()
+    d = torch.from_numpy(g[:, DEPTH]).float()[:, None]
+    wh = torch.from_numpy(g[:, WIDTH] / 2).float()[:, None]
+    step = max(1, int(chunk_elems) // len(P))
+    with torch.no_grad():
+        for s0 in range(0, n, step):
+            sl = slice(s0, s0 + step)
+            q = torch.einsum("nk,gkj->gnj", P, R[sl]) - torch.einsum("gk,gkj->gj", T[sl], R[sl])[:, None]
+            x, ay, az = q[..., 0], q[..., 1].abs(), q[..., 2].abs()
+            back = d[sl] - PAD_LENGTH_M
+            finger = (x > back) & (x < d[sl]) & (ay > wh[sl]) & (ay < wh[sl] + PAD_THICKNESS_M) & (az < PAD_HALF_HEIGHT_M)
+            palm = (x <= back) & (x > back - PALM_DEPTH_M) & (ay < PALM_HALF_WIDTH_M) & (az < PALM_HALF_HEIGHT_M)
+            out[sl] = ((finger.sum(-1) > max_points) | (palm.sum(-1) > max_points)).numpy()
+    return out
