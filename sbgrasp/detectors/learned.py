@@ -58,6 +58,7 @@ TABLE_BAND_M = 0.004  # points this close to the table plane are the table (d435
 DEFAULT_MIN_SEEDS = 32
 TABLE_CLEARANCE_M = 0.0015  # fingertips at least this far above the table (the antipodal sampler's figure)
 FG_HEIGHT_M = 0.01          # foreground: points more than this above the table plane
+FIT_CLEARANCE_M = 0.01      # fit_width: per side, past the visible points (the antipodal sampler's width margin / 2)
 MIN_DEPTH_M = 0.004         # a depth-shortened grasp keeps at least this much fingertip past its point
 
 _MODEL_CACHE: dict = {}
@@ -189,7 +190,7 @@ class LearnedDetector:
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
                  fit_width: bool | str = False, upright_power: float = 0.0,
-                 hand_check: bool = False):
+                 hand_check: bool = False, fit_clearance_m: float = FIT_CLEARANCE_M):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -204,6 +205,9 @@ class LearnedDetector:
         self.fit_width = fit_width
         self.upright_power = float(upright_power)
         self.hand_check = bool(hand_check)
+        self.fit_clearance_m = float(fit_clearance_m)
+        if not 0.0 <= self.fit_clearance_m <= 0.03:
+            raise ValueError(f"fit_clearance_m must be in [0, 0.03] m, got {fit_clearance_m!r}")
         if not 0.0 <= self.upright_power <= 100.0:
             raise ValueError(f"upright_power must be in [0, 100], got {upright_power!r}")
         if isinstance(collision_config, dict):  # from the command line: --detector-arg collision_config='{...}'
@@ -281,7 +285,8 @@ class LearnedDetector:
         if self.fit_width and len(grasps):
             from sbgrasp.nn.collision import fit_width_to_points
 
-            grasps = fit_width_to_points(grasps, cd_cloud, center=self.fit_width == "center")
+            grasps = fit_width_to_points(grasps, cd_cloud, clearance_m=self.fit_clearance_m,
+                                         center=self.fit_width == "center")
         t3 = time.perf_counter()
         if self.collision_detection and len(grasps):
             from sbgrasp.nn.collision import ModelFreeCollisionDetector
