@@ -58,6 +58,7 @@ TABLE_BAND_M = 0.004  # points this close to the table plane are the table (d435
 DEFAULT_MIN_SEEDS = 32
 TABLE_CLEARANCE_M = 0.0015  # fingertips at least this far above the table (the antipodal sampler's figure)
 FG_HEIGHT_M = 0.01          # foreground: points more than this above the table plane
+UPRIGHT_POWER = 8.0         # view choice and ranking weighted by upright ** 8 (upright = -approach_z, world)
 FIT_CLEARANCE_M = 0.01      # fit_width: per side, past the visible points (the antipodal sampler's width margin / 2)
 MIN_DEPTH_M = 0.004         # a depth-shortened grasp keeps at least this much fingertip past its point
 
@@ -189,7 +190,7 @@ class LearnedDetector:
                  weights=None, seg_weights=None, threads: int | None = None, seed: int = 0, name: str | None = None,
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
-                 fit_width: bool | str = False, upright_power: float = 0.0,
+                 fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
                  hand_check: bool = False, fit_clearance_m: float = FIT_CLEARANCE_M):
         import torch
 
@@ -218,11 +219,13 @@ class LearnedDetector:
             except TypeError as e:
                 raise ValueError(f"collision_config: {e}") from None
         self.collision_config = collision_config
-        self.model, self.meta = _load(weights or weights_path(variant), variant)
+        self.weights_file = Path(weights or weights_path(variant))
+        self.model, self.meta = _load(self.weights_file, variant)
         self.config = self.model.config
         self.seg_model = None
         if strategy != "plain":
-            self.seg_model, self.seg_meta = _load(seg_weights or weights_path("seg", self.config.preset), "seg")
+            self.seg_weights_file = Path(seg_weights or weights_path("seg", self.config.preset))
+            self.seg_model, self.seg_meta = _load(self.seg_weights_file, "seg")
         self.seed = int(seed)
         self.min_seeds = int(min_seeds)
         self.all_seeds = bool(all_seeds)
@@ -242,6 +245,31 @@ class LearnedDetector:
         self.last_counts: dict[str, int] = {}
         self.name = name or (variant if strategy == "plain" else f"{variant}+{strategy}")
         self.last_timing: dict[str, float] = {}
+
+    def settings(self) -> dict:
+        """The effective options (defaults included) and the weights behind them, JSON-ready: what
+        the trial runner records in ``config.json`` beside the keywords it was given."""
+        from dataclasses import asdict
+
+        from sbgrasp.nn.collision import CollisionConfig
+
+        def weights(path):
+            import hashlib
+
+            path = Path(path).resolve()
+            root = WEIGHTS_DIR.parent.parent
+            shown = str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
+            return {"path": shown, "sha256": hashlib.sha256(path.read_bytes()).hexdigest()[:16]}
+
+        out = {"variant": self.variant, "strategy": self.strategy, "collision_detection": self.collision_detection,
+               "collision_config": asdict(self.collision_config or CollisionConfig()), "min_seeds": self.min_seeds,
+               "all_seeds": self.all_seeds, "read": self.decode.get("read"), "crop_margin_m": self.crop_margin_m,
+               "fg_height_m": self.fg_height_m, "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
+               "upright_power": self.upright_power, "hand_check": self.hand_check, "seed": self.seed,
+               "weights": weights(self.weights_file)}
+        if self.seg_model is not None:
+            out["seg_weights"] = weights(self.seg_weights_file)
+        return out
 
     def _view_weights(self, inp: DetectorInput):
         """(1, V) tensor: ``upright ** upright_power`` of each of the model's views (camera frame;

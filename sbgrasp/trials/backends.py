@@ -152,13 +152,15 @@ class _TrialWorker:
     def detector_info(self) -> dict:
         """What the runner records about the detector: ``loaded`` (False when a remote server did
         not answer at start-up), its ``privileged`` flag and, for a remote detector, ``remote``
-        (address, options, handshake)."""
+        (address, options, handshake), and ``settings`` where the detector reports its effective
+        options (the learned detectors: every keyword, defaults included, and the weights)."""
         det = self.detector.__dict__.get("_det")
         if det is None:
             return {"loaded": False}
         inner = getattr(det, "inner", det)
         return {"loaded": True, "privileged": bool(getattr(det, "privileged", False)),
-                "remote": inner.config_dict() if hasattr(inner, "config_dict") else None}
+                "remote": inner.config_dict() if hasattr(inner, "config_dict") else None,
+                "settings": inner.settings() if hasattr(inner, "settings") else None}
 
     def env_config(self) -> dict:
         """Every setting of this worker's environment (what ``config.json`` records as ``env``)."""

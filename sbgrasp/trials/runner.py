@@ -134,11 +134,15 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
         detector_config = {"name": detector, "kwargs": options.detector_kwargs, "privileged": privileged}
         if info.get("remote"):
             detector_config["remote"] = info["remote"]
+        if info.get("settings"):
+            detector_config["settings"] = info["settings"]
     else:
         det = load_detector(detector, **options.detector_kwargs)  # fail fast on a bad detector spec
         privileged = bool(getattr(det, "privileged", False))
         detector_config = {"name": detector, "kwargs": options.detector_kwargs, "privileged": privileged}
         inner = getattr(det, "inner", det)
+        if hasattr(inner, "settings"):
+            detector_config["settings"] = inner.settings()
         if hasattr(inner, "config_dict"):  # a remote detector: its address, options and handshake
             detector_config["remote"] = inner.config_dict()
         if "remote" in detector_config:  # the workers open their own connections; this one would sit idle
