@@ -70,7 +70,7 @@ def _check(g, min_grasps: int = 1):
     assert np.all(np.isfinite(g)), "non-finite grasp values"
     validate_grasp_array(g, rotation_tol=1e-2)
     assert np.all(np.diff(g[:, 0]) <= 1e-12), "not score-sorted"
-    assert np.all((g[:, 1] >= 0) & (g[:, 1] <= 0.1))
+    assert np.all((g[:, 1] >= 0) & (g[:, 1] <= 0.1 + 1e-6))  # a float32 file reads 0.1 as 0.1000000015
 
 
 def test_registered():
@@ -372,16 +372,31 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
     def upright(g):
         return -_world_grasps(g, inp)[1][:, 2, 0]
 
-    plain = _detector("baseline", tiny_weights).inner.detect(inp)
-    up = _detector("baseline", tiny_weights, upright_power=32.0).inner.detect(inp)
+    raw = dict(fit_width=False, upright_power=0.0)
+    plain = _detector("baseline", tiny_weights, **raw).inner.detect(inp)
+    up = _detector("baseline", tiny_weights, fit_width=False, upright_power=32.0).inner.detect(inp)
     _check(plain), _check(up)
     assert upright(up).mean() > upright(plain).mean() + 0.05
     assert upright(up[:10]).min() > 0.9  # the best hands point (nearly) straight down
-    fitted = _detector("baseline", tiny_weights, fit_width=True).inner.detect(inp)
+    fitted = _detector("baseline", tiny_weights, fit_width=True, upright_power=0.0).inner.detect(inp)
     _check(fitted)
     assert fitted[:, 1].min() < plain[:, 1].min() - 0.005   # narrowed to the points between the jaws
     with pytest.raises(ValueError, match="fit_width"):
         _detector("baseline", tiny_weights, fit_width="wide")
+    # the deployed defaults: both on, and recorded with the effective settings and weight hashes
+    from sbgrasp.detectors.learned import FIT_CLEARANCE_M, UPRIGHT_POWER
+
+    s = _detector("full+obs", tiny_weights).inner.settings()
+    assert s["fit_width"] == "center" and s["upright_power"] == UPRIGHT_POWER and s["fit_clearance_m"] == FIT_CLEARANCE_M
+    assert len(s["weights"]["sha256"]) == 16 and s["seg_weights"]["sha256"] != s["weights"]["sha256"]
+    import json
+
+    json.dumps(s)
+    # AP evaluation scores the network as trained: no deployment preference
+    from sbgrasp.evaluation.predict import load_for_evaluation
+
+    ev = load_for_evaluation("baseline", weights=tiny_weights["baseline"]).inner
+    assert ev.fit_width is False and ev.upright_power == 0.0 and ev.all_seeds
 
 
 def _script(name):

@@ -61,6 +61,20 @@ def test_results_files_and_summary(tmp_path, gss):
 
 
 @pytest.mark.slow
+def test_config_records_the_learned_detectors_effective_settings(tmp_path, gss):
+    """Keywords left at their defaults are recorded too, with the weights' hashes."""
+    from sbgrasp.detectors.learned import UPRIGHT_POWER
+
+    out = tmp_path / "run"
+    run_trials(_isolated(gss[:1]), "baseline", RunOptions(out_dir=str(out), progress=False, report=False,
+                                                          detector_kwargs={"seed": 3}))
+    det = json.loads((out / "config.json").read_text())["detector"]
+    assert det["kwargs"] == {"seed": 3}
+    st = det["settings"]
+    assert st["seed"] == 3 and st["upright_power"] == UPRIGHT_POWER and st["fit_width"] == "center"
+    assert st["weights"]["path"] == "sbgrasp/weights/baseline_cpu.pt" and len(st["weights"]["sha256"]) == 16
+
+
 def test_oracle_beats_antipodal_on_same_seeds(tmp_path, gss):
     # clutter, where occlusion hurts the single-view sampler most (on 12 isolated GSS trials the two
     # tie at 10/12: measured)
