@@ -398,6 +398,13 @@ def test_mean_shift_recovers_clusters():
     for s, e in ((0, 200), (200, 320), (320, 360)):
         assert len(torch.unique(lab[s:e])) == 1 and int(lab[s]) >= 0
     assert lab[0] == 0 and lab[200] == 1 and lab[320] == 2  # renumbered by size
+    # converged seeds stop early: the same labels as running every iteration (tol 0), also on
+    # touching clusters far from the origin (the distances are taken on centred coordinates)
+    near = torch.cat([c + 0.01 * torch.randn(800, 3, generator=g)
+                      for c in torch.tensor([[3.0, 2.0, 1.0], [3.06, 2.0, 1.0], [3.0, 2.07, 1.0]])])
+    for v in (votes, near):
+        assert torch.equal(mean_shift_cluster(v), mean_shift_cluster(v, tol_m=0.0))
+    assert int(mean_shift_cluster(near).max()) == 2
 
 
 def test_object_balanced_sampling_quotas():

@@ -68,16 +68,24 @@ def object_balanced_sample(points: torch.Tensor, instance: torch.Tensor, m: int)
 def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", seg_model=None,
                           seg_labels: list[torch.Tensor] | None = None,
                           graspable_only: bool = False, min_seeds: int = 0,
-                          view_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                          view_weights: torch.Tensor | None = None, parallel: bool = False) -> dict[str, torch.Tensor]:
     """Run ``model`` (a ``GraspNetModel``) on ``points (B, N, 3)`` with the given seed strategy.
 
     ``seg_model`` (a ``SegNet``) is needed for fs / obs unless ``seg_labels`` (per-frame
     ``(N,)`` instance labels, -1 = background) are given. ``graspable_only`` is passed to
     ``GraspNetModel.predict`` (crop only the seeds predicted graspable), and so is
-    ``view_weights (B, V)`` (the top view maximises view score x weight).
+    ``view_weights (B, V)`` (the top view maximises view score x weight). ``parallel`` runs the
+    segmentation net asynchronously (``torch.jit.fork``) beside the grasp net's encoder: the
+    same outputs, in less time where cores are free.
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown sampling strategy {strategy!r}; expected one of {STRATEGIES}")
+    seg_future = None
+    if strategy != "plain" and seg_labels is None:
+        if seg_model is None:
+            raise ValueError(f"strategy {strategy!r} needs a segmentation model or seg_labels")
+        if parallel:  # the two encoders are independent: the segmentation net runs beside the grasp net's
+            seg_future = torch.jit.fork(seg_model, points)
     enc = model.encode(points)
     seed_xyz, seed_feats, seed_inds = enc["seed_xyz"], enc["seed_features"], enc["seed_inds"]
     B, M = seed_inds.shape
@@ -85,9 +93,7 @@ def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", 
     if strategy != "plain":
         fg_masks = None
         if seg_labels is None:
-            if seg_model is None:
-                raise ValueError(f"strategy {strategy!r} needs a segmentation model or seg_labels")
-            seg_pred = seg_model(points)
+            seg_pred = torch.jit.wait(seg_future) if seg_future is not None else seg_model(points)
             fg_masks = seg_pred["fg_logits"].argmax(-1) == 1
             if strategy == "obs":
                 seg_labels = seg_model.segment(points, seg_pred)
