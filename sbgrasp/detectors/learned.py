@@ -17,7 +17,15 @@ the graspable threshold; default 32), ``all_seeds`` (one grasp per seed, every s
 the AP evaluation uses, ``sbgrasp.evaluation.predict``), ``crop_margin_m`` (the margin of the
 network-input crop around the foreground, metres; default 0.02 as in training), ``fg_height_m``
 (points higher than this above the table are the foreground that places the crop, metres;
-default ``FG_HEIGHT_M``).
+default ``FG_HEIGHT_M``), ``upright_power`` (view choice and ranking weighted by
+``upright ** p``, upright = -approach z in the world frame; default ``UPRIGHT_POWER`` = 8, 0 = the
+network's own), ``fit_width`` (``"center"`` default: opening and grasp point fitted to the points
+in the jaws' reach, ``True`` opening only, ``False`` the network's), ``fit_clearance_m`` (the
+fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.01), ``hand_check``
+(also test the geometric samplers' hand model; default False), ``collision_config`` (a
+:class:`sbgrasp.nn.collision.CollisionConfig` or a dict of its fields), ``parallel_seg`` (run the
+segmentation net beside the grasp encoder, same outputs; default True). ``settings()`` returns
+them all, as the trial runner records them.
 
 Preprocessing (matches the training samples of :class:`sbgrasp.data.GraspDataset`): the
 depth cloud in the camera frame; the points inside the workspace box that lie more than
@@ -25,19 +33,24 @@ depth cloud in the camera frame; the points inside the workspace box that lie mo
 input is the cloud cut to the foreground's world-frame box +- 0.02 m (table points inside
 it included), sampled to the preset's N points (with replacement if fewer).
 
-Grasps: per kept seed one candidate per depth bin (``nn.decode``); then
+Grasps: per kept seed (top view = argmax of view score x ``upright ** upright_power``) one
+candidate per depth bin (``nn.decode``); then
 
+0. the **jaw fit** (``fit_width``): opening = span of the points in the jaws' reach + 2 x
+   ``fit_clearance_m``, grasp point moved to the middle of the span (``"center"``);
 1. the **table test**: a candidate whose fingers or palm (the box gripper of the labels,
    opened to the grasp's width) reach below the table plane ``z = workspace_min_m[2]``
    (world frame; the box test of the labels' scene collisions) gets a shorter depth, so that
-   its lowest point ends ``TABLE_CLEARANCE_M`` above the table, when at least ``MIN_DEPTH_M``
+   its lowest point ends ``TABLE_CLEARANCE_M`` above it, when at least ``MIN_DEPTH_M``
    of fingertip then still reaches past the grasp point (thin parts lying flat: the jaws
    close on what stands above the fingertips); otherwise it is dropped;
 2. the **model-free CD** on the *uncut* workspace cloud (every point in the workspace box,
    so neighbours and fingers beyond the input crop are seen) without the table points
    (those within ``table_band_m`` of the plane, which step 1 handles exactly: noisy table
-   points would otherwise reject grasps whose fingertips pass just above it);
-3. per seed the best surviving candidate, sorted by score.
+   points would otherwise reject grasps whose fingertips pass just above it); with
+   ``hand_check`` also the samplers' hand model;
+3. scores times ``upright ** upright_power``; per seed the best surviving candidate, sorted by
+   score.
 
 ``last_timing`` holds the seconds of the last call split into ``preprocess`` /
 ``network`` / ``decode`` / ``cd``; ``last_counts`` the candidate counts after each step.
@@ -191,7 +204,7 @@ class LearnedDetector:
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
                  fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
-                 hand_check: bool = False, fit_clearance_m: float = FIT_CLEARANCE_M):
+                 hand_check: bool = False, fit_clearance_m: float = FIT_CLEARANCE_M, parallel_seg: bool = True):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -206,6 +219,7 @@ class LearnedDetector:
         self.fit_width = fit_width
         self.upright_power = float(upright_power)
         self.hand_check = bool(hand_check)
+        self.parallel_seg = bool(parallel_seg)
         self.fit_clearance_m = float(fit_clearance_m)
         if not 0.0 <= self.fit_clearance_m <= 0.03:
             raise ValueError(f"fit_clearance_m must be in [0, 0.03] m, got {fit_clearance_m!r}")
@@ -265,7 +279,8 @@ class LearnedDetector:
                "collision_config": asdict(self.collision_config or CollisionConfig()), "min_seeds": self.min_seeds,
                "all_seeds": self.all_seeds, "read": self.decode.get("read"), "crop_margin_m": self.crop_margin_m,
                "fg_height_m": self.fg_height_m, "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
-               "upright_power": self.upright_power, "hand_check": self.hand_check, "seed": self.seed,
+               "upright_power": self.upright_power, "hand_check": self.hand_check, "parallel_seg": self.parallel_seg,
+               "seed": self.seed,
                "weights": weights(self.weights_file)}
         if self.seg_model is not None:
             out["seg_weights"] = weights(self.seg_weights_file)
@@ -302,7 +317,7 @@ class LearnedDetector:
         with torch.no_grad():
             pred = predict_with_sampling(self.model, x, self.strategy, seg_model=self.seg_model,
                                          graspable_only=graspable_only, min_seeds=self.min_seeds,
-                                         view_weights=view_weights)
+                                         view_weights=view_weights, parallel=self.parallel_seg)
         t2 = time.perf_counter()
         # float64 rows, widths clipped in float64 (a float32 0.1 reads 0.1000000015)
         grasps, seeds = decode_candidates(pred, graspable_only=graspable_only, min_seeds=self.min_seeds,

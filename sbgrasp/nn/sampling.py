@@ -64,6 +64,24 @@ def object_balanced_sample(points: torch.Tensor, instance: torch.Tensor, m: int)
     return out
 
 
+_EXECUTOR = None
+
+
+def _executor():
+    """One worker thread for the segmentation net (torch releases the GIL inside its ops)."""
+    global _EXECUTOR
+    if _EXECUTOR is None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _EXECUTOR = ThreadPoolExecutor(1, thread_name_prefix="sbgrasp-seg")
+    return _EXECUTOR
+
+
+def _no_grad_call(fn, x, grad_enabled: bool):
+    with torch.set_grad_enabled(grad_enabled):  # grad mode is per thread: carry the caller's over
+        return fn(x)
+
+
 @torch.no_grad()
 def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", seg_model=None,
                           seg_labels: list[torch.Tensor] | None = None,
@@ -75,8 +93,8 @@ def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", 
     ``(N,)`` instance labels, -1 = background) are given. ``graspable_only`` is passed to
     ``GraspNetModel.predict`` (crop only the seeds predicted graspable), and so is
     ``view_weights (B, V)`` (the top view maximises view score x weight). ``parallel`` runs the
-    segmentation net asynchronously (``torch.jit.fork``) beside the grasp net's encoder: the
-    same outputs, in less time where cores are free.
+    segmentation net in a worker thread beside the grasp net's encoder: the same outputs, in
+    less time where cores are free.
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown sampling strategy {strategy!r}; expected one of {STRATEGIES}")
@@ -85,7 +103,7 @@ def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", 
         if seg_model is None:
             raise ValueError(f"strategy {strategy!r} needs a segmentation model or seg_labels")
         if parallel:  # the two encoders are independent: the segmentation net runs beside the grasp net's
-            seg_future = torch.jit.fork(seg_model, points)
+            seg_future = _executor().submit(_no_grad_call, seg_model, points, torch.is_grad_enabled())
     enc = model.encode(points)
     seed_xyz, seed_feats, seed_inds = enc["seed_xyz"], enc["seed_features"], enc["seed_inds"]
     B, M = seed_inds.shape
@@ -93,7 +111,7 @@ def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", 
     if strategy != "plain":
         fg_masks = None
         if seg_labels is None:
-            seg_pred = torch.jit.wait(seg_future) if seg_future is not None else seg_model(points)
+            seg_pred = seg_future.result() if seg_future is not None else seg_model(points)
             fg_masks = seg_pred["fg_logits"].argmax(-1) == 1
             if strategy == "obs":
                 seg_labels = seg_model.segment(points, seg_pred)
