@@ -3,6 +3,8 @@
     python benchmarks/bench_inference.py [--detectors baseline full full+fs full+obs] [--scenes 3]
                                          [--repeats 3] [--threads 2] [--no-cd] [--json OUT.json]
 
+A detector may carry keywords: ``full+obs?parallel_seg=false&upright_power=0`` (JSON values).
+
 Renders ``--scenes`` cluttered scenes (gymnasium ``sbgrasp/ClutterGrasp-v0``, seeds 0..), then
 measures each detector in its own subprocess (so that its peak memory, the process's
 maximum resident set size, is its own): one warm-up call, then ``--repeats`` calls per
@@ -27,6 +29,22 @@ import numpy as np
 STAGES = ("preprocess", "network", "decode", "cd")
 
 
+def parse_spec(spec: str) -> tuple[str, dict]:
+    """``NAME`` or ``NAME?key=JSON&key=JSON`` (detector keywords, e.g.
+    ``full+obs?parallel_seg=false``; a value that is not JSON is a string)."""
+    name, _, query = spec.partition("?")
+    kwargs = {}
+    for item in filter(None, query.split("&")):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"bench_inference: {item!r} in {spec!r} is not key=value")
+        try:
+            kwargs[key] = json.loads(value)
+        except ValueError:
+            kwargs[key] = value
+    return name, kwargs
+
+
 def _worker(args) -> int:
     import torch
 
@@ -36,7 +54,8 @@ def _worker(args) -> int:
 
     rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     t = time.perf_counter()
-    det = load_detector(args.worker, collision_detection=not args.no_cd)
+    name, kwargs = parse_spec(args.worker)
+    det = load_detector(name, **{"collision_detection": not args.no_cd, **kwargs})
     load_s = time.perf_counter() - t
     inps = []
     for f in args.obs:

@@ -221,6 +221,8 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
                 if other in scene_objects and force < cfg.pad_object_force_n:
                     continue
             what = "table" if other == cell.table_id else ("bin" if other == cell.bin_id else f"object {other}")
+            if target is not None and other == target:
+                what = f"the target, object {other}"
             part = "base" if link < 0 else pb.getJointInfo(robot, link)[12].decode()
             collision["with"] = f"{what} ({part}, {force:.0f} N)"
             return True
