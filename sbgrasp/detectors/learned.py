@@ -24,7 +24,7 @@ in the jaws' reach, ``True`` opening only, ``False`` the network's), ``fit_clear
 fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.01), ``hand_check``
 (also test the geometric samplers' hand model; default False), ``collision_config`` (a
 :class:`sbgrasp.nn.collision.CollisionConfig` or a dict of its fields), ``parallel_seg`` (run the
-segmentation net beside the grasp encoder, same outputs; default True). ``settings()`` returns
+segmentation net in a thread beside the grasp encoder, same outputs; default False: no gain measured on 2 cores). ``settings()`` returns
 them all, as the trial runner records them.
 
 Preprocessing (matches the training samples of :class:`sbgrasp.data.GraspDataset`): the
@@ -204,7 +204,7 @@ class LearnedDetector:
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
                  fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
-                 hand_check: bool = False, fit_clearance_m: float = FIT_CLEARANCE_M, parallel_seg: bool = True):
+                 hand_check: bool = False, fit_clearance_m: float = FIT_CLEARANCE_M, parallel_seg: bool = False):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):

@@ -118,7 +118,7 @@ def filter_collisions(grasps: np.ndarray, scene_points: np.ndarray, config: Coll
 
 def fit_width_to_points(grasps: np.ndarray, scene_points: np.ndarray, clearance_m: float | None = None,
                         voxel_m: float = 0.002, finger_length_m: float = FINGER_LENGTH_M,
-                        finger_width_m: float = FINGER_WIDTH_M, center: bool = False, chunk_elems: int = 1 << 22) -> np.ndarray:
+                        finger_width_m: float = FINGER_WIDTH_M, center: bool = False, chunk: int = 32) -> np.ndarray:
     """Fit each grasp's jaws to the points they would close on.
 
     The points in the jaws' reach (gripper frame ``depth - finger_length < x < depth``,
@@ -138,26 +138,36 @@ def fit_width_to_points(grasps: np.ndarray, scene_points: np.ndarray, clearance_
     clearance = JAW_CLEARANCE_M if clearance_m is None else float(clearance_m)
     g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17).copy()
     n = len(g)
-    P = torch.from_numpy(voxel_downsample(scene_points, voxel_m)).float()
+    P = voxel_downsample(scene_points, voxel_m)
     if n == 0 or len(P) == 0:
         return g
-    R = torch.from_numpy(g[:, ROT].reshape(n, 3, 3)).float()
-    T = torch.from_numpy(g[:, TRANS]).float()
-    h = torch.from_numpy(g[:, HEIGHT]).float()[:, None]
-    d = torch.from_numpy(g[:, DEPTH]).float()[:, None]
-    w = torch.from_numpy(g[:, WIDTH]).float()[:, None]
+    R = g[:, ROT].reshape(n, 3, 3)
+    t, d, h, w = g[:, TRANS], g[:, DEPTH], g[:, HEIGHT], g[:, WIDTH]
+    # only points within the reach box's circumscribed sphere can be in it: grasps are taken in
+    # spatially sorted chunks, each against the points inside its chunk's spheres' bounding box
+    half = np.stack([np.full(n, finger_length_m / 2), w / 2 + finger_width_m, h / 2], axis=1)
+    centre = t + R[:, :, 0] * (d - finger_length_m / 2)[:, None]
+    radius = np.linalg.norm(half, axis=1) + 1e-6
+    order = np.lexsort((centre[:, 1], np.floor(centre[:, 0] / 0.03)))
     lo = np.full(n, np.inf)
     hi = np.full(n, -np.inf)
-    step = max(1, int(chunk_elems) // len(P))
+    Pt = torch.from_numpy(P).float()
     with torch.no_grad():
-        for s0 in range(0, n, step):
-            sl = slice(s0, s0 + step)
-            q = torch.einsum("nk,gkj->gnj", P, R[sl]) - torch.einsum("gk,gkj->gj", T[sl], R[sl])[:, None]
+        for s0 in range(0, n, chunk):
+            sel = order[s0:s0 + chunk]
+            box_lo = (centre[sel] - radius[sel, None]).min(axis=0)
+            box_hi = (centre[sel] + radius[sel, None]).max(axis=0)
+            pts = Pt[torch.from_numpy(np.all((P >= box_lo) & (P <= box_hi), axis=1))]
+            if len(pts) == 0:
+                continue
+            Rs = torch.from_numpy(R[sel]).float()
+            q = torch.einsum("nk,gkj->gnj", pts, Rs) - torch.einsum("gk,gkj->gj", torch.from_numpy(t[sel]).float(), Rs)[:, None]
             y = q[..., 1]
-            inside = (q[..., 2].abs() < h[sl] / 2) & (q[..., 0] > d[sl] - finger_length_m) & (q[..., 0] < d[sl]) \
-                & (y.abs() <= w[sl] / 2 + finger_width_m)
-            lo[sl] = torch.where(inside, y, torch.full_like(y, np.inf)).min(dim=1).values.double().numpy()
-            hi[sl] = torch.where(inside, y, torch.full_like(y, -np.inf)).max(dim=1).values.double().numpy()
+            ds = torch.from_numpy(d[sel]).float()[:, None]
+            inside = ((q[..., 2].abs() < torch.from_numpy(h[sel] / 2).float()[:, None]) & (q[..., 0] > ds - finger_length_m)
+                      & (q[..., 0] < ds) & (y.abs() <= torch.from_numpy(w[sel] / 2 + finger_width_m).float()[:, None]))
+            lo[sel] = torch.where(inside, y, torch.full_like(y, np.inf)).min(dim=1).values.double().numpy()
+            hi[sel] = torch.where(inside, y, torch.full_like(y, -np.inf)).max(dim=1).values.double().numpy()
     has = np.isfinite(lo)
     lo, hi = lo[has], hi[has]
     if center:
