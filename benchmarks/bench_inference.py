@@ -3,7 +3,7 @@
     python benchmarks/bench_inference.py [--detectors baseline full full+fs full+obs] [--scenes 3]
                                          [--repeats 3] [--threads 2] [--no-cd] [--json OUT.json]
 
-A detector may carry keywords: ``full+obs?parallel_seg=false&upright_power=0`` (JSON values).
+A detector may carry keywords: ``full+obs?fit_width=false&upright_power=0`` (JSON values).
 
 Renders ``--scenes`` cluttered scenes (gymnasium ``sbgrasp/ClutterGrasp-v0``, seeds 0..), then
 measures each detector in its own subprocess (so that its peak memory, the process's
@@ -31,7 +31,7 @@ STAGES = ("preprocess", "network", "decode", "cd")
 
 def parse_spec(spec: str) -> tuple[str, dict]:
     """``NAME`` or ``NAME?key=JSON&key=JSON`` (detector keywords, e.g.
-    ``full+obs?parallel_seg=false``; a value that is not JSON is a string)."""
+    ``full+obs?upright_power=0``; a value that is not JSON is a string)."""
     name, _, query = spec.partition("?")
     kwargs = {}
     for item in filter(None, query.split("&")):

@@ -21,11 +21,9 @@ default ``FG_HEIGHT_M``), ``upright_power`` (view choice and ranking weighted by
 ``upright ** p``, upright = -approach z in the world frame; default ``UPRIGHT_POWER`` = 8, 0 = the
 network's own), ``fit_width`` (``"center"`` default: opening and grasp point fitted to the points
 in the jaws' reach, ``True`` opening only, ``False`` the network's), ``fit_clearance_m`` (the
-fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.01), ``hand_check``
-(also test the geometric samplers' hand model; default False), ``collision_config`` (a
-:class:`sbgrasp.nn.collision.CollisionConfig` or a dict of its fields), ``parallel_seg`` (run the
-segmentation net in a thread beside the grasp encoder, same outputs; default False: no gain measured on 2 cores). ``settings()`` returns
-them all, as the trial runner records them.
+fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.01),
+``collision_config`` (a :class:`sbgrasp.nn.collision.CollisionConfig` or a dict of its fields).
+``settings()`` returns them all, as the trial runner records them.
 
 Preprocessing (matches the training samples of :class:`sbgrasp.data.GraspDataset`): the
 depth cloud in the camera frame; the points inside the workspace box that lie more than
@@ -47,8 +45,7 @@ candidate per depth bin (``nn.decode``); then
 2. the **model-free CD** on the *uncut* workspace cloud (every point in the workspace box,
    so neighbours and fingers beyond the input crop are seen) without the table points
    (those within ``table_band_m`` of the plane, which step 1 handles exactly: noisy table
-   points would otherwise reject grasps whose fingertips pass just above it); with
-   ``hand_check`` also the samplers' hand model;
+   points would otherwise reject grasps whose fingertips pass just above it);
 3. scores times ``upright ** upright_power``; per seed the best surviving candidate, sorted by
    score.
 
@@ -204,7 +201,7 @@ class LearnedDetector:
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
                  fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
-                 hand_check: bool = False, fit_clearance_m: float = FIT_CLEARANCE_M, parallel_seg: bool = False):
+                 fit_clearance_m: float = FIT_CLEARANCE_M):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -218,8 +215,6 @@ class LearnedDetector:
             raise ValueError(f"fit_width must be false, true or 'center', got {fit_width!r}")
         self.fit_width = fit_width
         self.upright_power = float(upright_power)
-        self.hand_check = bool(hand_check)
-        self.parallel_seg = bool(parallel_seg)
         self.fit_clearance_m = float(fit_clearance_m)
         if not 0.0 <= self.fit_clearance_m <= 0.03:
             raise ValueError(f"fit_clearance_m must be in [0, 0.03] m, got {fit_clearance_m!r}")
@@ -279,9 +274,7 @@ class LearnedDetector:
                "collision_config": asdict(self.collision_config or CollisionConfig()), "min_seeds": self.min_seeds,
                "all_seeds": self.all_seeds, "read": self.decode.get("read"), "crop_margin_m": self.crop_margin_m,
                "fg_height_m": self.fg_height_m, "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
-               "upright_power": self.upright_power, "hand_check": self.hand_check, "parallel_seg": self.parallel_seg,
-               "seed": self.seed,
-               "weights": weights(self.weights_file)}
+               "upright_power": self.upright_power, "seed": self.seed, "weights": weights(self.weights_file)}
         if self.seg_model is not None:
             out["seg_weights"] = weights(self.seg_weights_file)
         return out
@@ -317,7 +310,7 @@ class LearnedDetector:
         with torch.no_grad():
             pred = predict_with_sampling(self.model, x, self.strategy, seg_model=self.seg_model,
                                          graspable_only=graspable_only, min_seeds=self.min_seeds,
-                                         view_weights=view_weights, parallel=self.parallel_seg)
+                                         view_weights=view_weights)
         t2 = time.perf_counter()
         # float64 rows, widths clipped in float64 (a float32 0.1 reads 0.1000000015)
         grasps, seeds = decode_candidates(pred, graspable_only=graspable_only, min_seeds=self.min_seeds,
@@ -340,11 +333,6 @@ class LearnedDetector:
             if len(grasps):
                 collide, empty = ModelFreeCollisionDetector(cd_cloud, self.collision_config).detect(grasps)
                 ok = ~collide & ~empty
-                grasps, seeds = grasps[ok], seeds[ok]
-            if self.hand_check and len(grasps):
-                from sbgrasp.detectors.sampler import hand_collisions
-
-                ok = ~hand_collisions(grasps, cd_cloud)
                 grasps, seeds = grasps[ok], seeds[ok]
             counts["cd_ok"] = int(len(grasps))
         if self.upright_power > 0 and len(grasps):

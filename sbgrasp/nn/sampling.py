@@ -64,46 +64,22 @@ def object_balanced_sample(points: torch.Tensor, instance: torch.Tensor, m: int)
     return out
 
 
-_EXECUTOR = None
-
-
-def _executor():
-    """One worker thread for the segmentation net (torch releases the GIL inside its ops)."""
-    global _EXECUTOR
-    if _EXECUTOR is None:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _EXECUTOR = ThreadPoolExecutor(1, thread_name_prefix="sbgrasp-seg")
-    return _EXECUTOR
-
-
-def _no_grad_call(fn, x, grad_enabled: bool):
-    with torch.set_grad_enabled(grad_enabled):  # grad mode is per thread: carry the caller's over
-        return fn(x)
-
-
 @torch.no_grad()
 def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", seg_model=None,
                           seg_labels: list[torch.Tensor] | None = None,
                           graspable_only: bool = False, min_seeds: int = 0,
-                          view_weights: torch.Tensor | None = None, parallel: bool = False) -> dict[str, torch.Tensor]:
+                          view_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """Run ``model`` (a ``GraspNetModel``) on ``points (B, N, 3)`` with the given seed strategy.
 
     ``seg_model`` (a ``SegNet``) is needed for fs / obs unless ``seg_labels`` (per-frame
     ``(N,)`` instance labels, -1 = background) are given. ``graspable_only`` is passed to
     ``GraspNetModel.predict`` (crop only the seeds predicted graspable), and so is
-    ``view_weights (B, V)`` (the top view maximises view score x weight). ``parallel`` runs the
-    segmentation net in a worker thread beside the grasp net's encoder: the same outputs, in
-    less time where cores are free.
+    ``view_weights (B, V)`` (the top view maximises view score x weight).
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown sampling strategy {strategy!r}; expected one of {STRATEGIES}")
-    seg_future = None
-    if strategy != "plain" and seg_labels is None:
-        if seg_model is None:
-            raise ValueError(f"strategy {strategy!r} needs a segmentation model or seg_labels")
-        if parallel:  # the two encoders are independent: the segmentation net runs beside the grasp net's
-            seg_future = _executor().submit(_no_grad_call, seg_model, points, torch.is_grad_enabled())
+    if strategy != "plain" and seg_labels is None and seg_model is None:
+        raise ValueError(f"strategy {strategy!r} needs a segmentation model or seg_labels")
     enc = model.encode(points)
     seed_xyz, seed_feats, seed_inds = enc["seed_xyz"], enc["seed_features"], enc["seed_inds"]
     B, M = seed_inds.shape
@@ -111,7 +87,7 @@ def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", 
     if strategy != "plain":
         fg_masks = None
         if seg_labels is None:
-            seg_pred = seg_future.result() if seg_future is not None else seg_model(points)
+            seg_pred = seg_model(points)
             fg_masks = seg_pred["fg_logits"].argmax(-1) == 1
             if strategy == "obs":
                 seg_labels = seg_model.segment(points, seg_pred)
