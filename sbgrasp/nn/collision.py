@@ -43,6 +43,12 @@ def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
     return out / counts[:, None]
 
 
+def gripper_frame(points: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """``points (N, 3)`` in each grasp's gripper frame, ``q = R^T (p - t)``: ``(G, N, 3)`` for
+    rotations ``R (G, 3, 3)`` (columns = gripper x / y / z) and grasp points ``t (G, 3)``."""
+    return torch.einsum("nk,gkj->gnj", points, R) - torch.einsum("gk,gkj->gj", t, R)[:, None]
+
+
 @dataclass
 class CollisionConfig:
     voxel_m: float = 0.01
@@ -84,7 +90,7 @@ class ModelFreeCollisionDetector:
         step = max(1, self.chunk_elems // len(P))
         for s0 in range(0, n, step):
             sl = slice(s0, s0 + step)
-            q = torch.einsum("nk,gkj->gnj", P, R[sl]) - torch.einsum("gk,gkj->gj", T[sl], R[sl])[:, None]
+            q = gripper_frame(P, R[sl], T[sl])
             x, y, z = q[..., 0], q[..., 1], q[..., 2]
             hh, dd, ww = h[sl], d[sl], w[sl]
             m_h = z.abs() < hh / 2
@@ -160,8 +166,7 @@ def fit_width_to_points(grasps: np.ndarray, scene_points: np.ndarray, clearance_
             pts = Pt[torch.from_numpy(np.all((P >= box_lo) & (P <= box_hi), axis=1))]
             if len(pts) == 0:
                 continue
-            Rs = torch.from_numpy(R[sel]).float()
-            q = torch.einsum("nk,gkj->gnj", pts, Rs) - torch.einsum("gk,gkj->gj", torch.from_numpy(t[sel]).float(), Rs)[:, None]
+            q = gripper_frame(pts, torch.from_numpy(R[sel]).float(), torch.from_numpy(t[sel]).float())
             y = q[..., 1]
             ds = torch.from_numpy(d[sel]).float()[:, None]
             inside = ((q[..., 2].abs() < torch.from_numpy(h[sel] / 2).float()[:, None]) & (q[..., 0] > ds - finger_length_m)
