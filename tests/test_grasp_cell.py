@@ -102,6 +102,21 @@ def test_plan_then_execute_is_step(env):
         cell.execute(plan)  # executed once: the cell moved on
 
 
+def test_approach_collision_names_the_body_the_link_and_the_force(env):
+    """Jaws opened 4 mm over a 17 mm cube land a finger on it; the detail says what hit what."""
+    import re
+
+    env.reset(seed=3)
+    _, _, _, _, info = env.step(_top_down(env, width=0.004))
+    assert info["outcome"] == "collision"
+    assert re.fullmatch(r"hit the scene during the approach: object \d+ \(finger_(left|right), \d+ N\)", info["detail"])
+    env.reset(seed=3)
+    cell = env.grasp_cell
+    body = env.scene.objects[0].body_id
+    report = cell.execute(cell.plan(env.to_world(_top_down(env, width=0.004)), target=body))
+    assert report.outcome == "collision" and f"the target, object {body} (finger_" in report.result.detail
+
+
 def test_stale_plan_refused_after_reset(env):
     env.reset(seed=1)
     plan = env.grasp_cell.plan(env.to_world(_top_down(env)))

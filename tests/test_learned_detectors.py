@@ -383,6 +383,24 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
     assert fitted[:, 1].min() < plain[:, 1].min() - 0.005   # narrowed to the points between the jaws
     with pytest.raises(ValueError, match="fit_width"):
         _detector("baseline", tiny_weights, fit_width="wide")
+    with pytest.raises(ValueError, match="fit_clearance_m"):
+        _detector("baseline", tiny_weights, fit_clearance_m=0.05)
+    # the clearance is what the fit adds past the points: 1 cm more per side, 2 cm wider openings
+    # wherever neither is capped at the gripper's 0.10 m
+    tight = _detector("baseline", tiny_weights, fit_width="center", fit_clearance_m=0.0, upright_power=0.0,
+                      collision_detection=False).inner.detect(inp)
+    loose = _detector("baseline", tiny_weights, fit_width="center", fit_clearance_m=0.01, upright_power=0.0,
+                      collision_detection=False).inner.detect(inp)
+    a = {tuple(np.round(r[13:16], 6)): r[1] for r in tight}
+    # (a grasp with nothing in reach keeps the tiny weights' constant 0.09 m in both)
+    pairs = [(a[k], r[1]) for r in loose if (k := tuple(np.round(r[13:16], 6))) in a and r[1] < 0.1
+             and abs(a[k] - 0.09) > 1e-6]  # (float32 0.09)
+    assert len(pairs) >= 5 and all(abs(w1 - w0 - 0.02) < 1e-6 for w0, w1 in pairs)
+    # collision_config from the command line (a dict) becomes a CollisionConfig; a bad key says so
+    det = _detector("baseline", tiny_weights, collision_config={"voxel_m": 0.005}).inner
+    assert det.settings()["collision_config"]["voxel_m"] == 0.005
+    with pytest.raises(ValueError, match="collision_config"):
+        _detector("baseline", tiny_weights, collision_config={"voxel": 0.005})
     # the deployed defaults: both on, and recorded with the effective settings and weight hashes
     from sbgrasp.detectors.learned import FIT_CLEARANCE_M, UPRIGHT_POWER
 
