@@ -288,6 +288,47 @@ def test_learned_detector_counts_and_one_grasp_per_seed(observation, tiny_weight
     assert det_all.last_counts["seeds"] == det_all.config.num_seeds >= c["seeds"]
 
 
+def test_lazy_candidate_checks_equal_checking_every_candidate(observation, tiny_weights):
+    """Per seed the best-ranked candidate that survives fit, table test and CD: checking lazily
+    (each seed's best first, then the next of the seeds that failed) gives what fitting and
+    checking all candidates and keeping each seed's best does, with fewer candidates checked."""
+    from sbgrasp.detectors.learned import _clouds, fit_above_table, FG_HEIGHT_M, MARGIN_M, TABLE_BAND_M
+    from sbgrasp.grasp import SCORE
+    from sbgrasp.nn.collision import JawFit, ModelFreeCollisionDetector
+    from sbgrasp.nn.decode import best_per_seed
+
+    inp = _inp(observation)
+    _, cd_cloud = _clouds(inp, FG_HEIGHT_M, MARGIN_M, TABLE_BAND_M)
+    det = _detector("full", tiny_weights).inner
+    rng = np.random.default_rng(0)
+    base = _detector("full", tiny_weights, collision_detection=False).inner.detect(inp)
+    assert len(base) >= 20
+    # synthetic candidates: 4 per seed around the detector's own grasps, random scores, widths
+    # and depths, so that some seeds lose their best candidate to the checks and some lose all
+    cand = np.repeat(base[:20], 4, axis=0)
+    seeds = np.repeat(np.arange(len(cand) // 4), 4)
+    cand[:, 0] = rng.random(len(cand))
+    cand[:, 1] = rng.uniform(0.0, 0.1, len(cand))
+    cand[:, 3] = rng.choice([0.005, 0.01, 0.02, 0.03], len(cand))
+    counts = {}
+    got, _ = det._best_valid_per_seed(cand, seeds, inp, cd_cloud, counts)
+    # reference: every candidate fitted and checked, upright-weighted, best per seed
+    g = JawFit(cd_cloud).fit(cand, clearance_m=det.fit_clearance_m, center=True)
+    g, ok = fit_above_table(g, inp)
+    collide, empty = ModelFreeCollisionDetector(cd_cloud, det.collision_config).detect(g)
+    ok &= ~collide & ~empty
+    from sbgrasp.detectors.learned import _world_grasps
+
+    _, R, _ = _world_grasps(g, inp)
+    g[:, SCORE] *= np.clip(-R[:, 2, 0], 0.0, 1.0) ** det.upright_power
+    want = best_per_seed(g[ok], seeds[ok])
+    assert 0 < len(want) < 20                          # some seeds lose every candidate
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, atol=1e-7)   # float32 fits in other batches: ~1e-9 m apart
+    assert counts["checked"] < len(cand)               # fewer candidates checked than all
+    assert counts["checked"] >= counts["table_ok"] >= counts["cd_ok"] == len(got)
+
+
 def test_min_seeds_tops_up_when_no_seed_is_graspable(observation, tmp_path):
     """A model whose graspable head says 'no' everywhere still proposes grasps (best-k seeds)."""
     from sbgrasp.nn.checkpoint import save_checkpoint

@@ -292,7 +292,7 @@ class LearnedDetector:
         import torch
 
         from sbgrasp.grasp import WIDTH, sort_by_score
-        from sbgrasp.nn.decode import best_per_seed, decode_candidates
+        from sbgrasp.nn.decode import decode_candidates
         from sbgrasp.nn.sampling import predict_with_sampling
 
         t0 = time.perf_counter()
@@ -318,35 +318,76 @@ class LearnedDetector:
         grasps[:, WIDTH] = np.clip(grasps[:, WIDTH], 0.0, 0.1)
         self.last_strategy_used = int(pred["strategy_used"][0])
         counts = {"seeds": int(len(np.unique(seeds))), "candidates": int(len(grasps))}
-        if self.fit_width and len(grasps):
-            from sbgrasp.nn.collision import fit_width_to_points
-
-            grasps = fit_width_to_points(grasps, cd_cloud, clearance_m=self.fit_clearance_m,
-                                         center=self.fit_width == "center")
         t3 = time.perf_counter()
-        if self.collision_detection and len(grasps):
-            from sbgrasp.nn.collision import ModelFreeCollisionDetector
-
-            grasps, ok = fit_above_table(grasps, inp)
-            counts["table_ok"] = int(ok.sum())
-            grasps, seeds = grasps[ok], seeds[ok]
-            if len(grasps):
-                collide, empty = ModelFreeCollisionDetector(cd_cloud, self.collision_config).detect(grasps)
-                ok = ~collide & ~empty
-                grasps, seeds = grasps[ok], seeds[ok]
-            counts["cd_ok"] = int(len(grasps))
-        if self.upright_power > 0 and len(grasps):
-            from sbgrasp.grasp import SCORE
-
-            grasps = np.array(grasps, dtype=np.float64)
-            _, R, _ = _world_grasps(grasps, inp)
-            grasps[:, SCORE] *= np.clip(-R[:, 2, 0], 0.0, 1.0) ** self.upright_power
-        grasps = best_per_seed(grasps, seeds)
+        grasps, fit_s = self._best_valid_per_seed(grasps, seeds, inp, cd_cloud, counts)
         counts["grasps"] = int(len(grasps))
         t4 = time.perf_counter()
-        self.last_timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2, "cd": t4 - t3}
+        # decode = candidates + jaw fits, cd = table test + CD + ranking
+        self.last_timing = {"preprocess": t1 - t0, "network": t2 - t1, "decode": t3 - t2 + fit_s,
+                            "cd": t4 - t3 - fit_s}
         self.last_counts = counts
         return sort_by_score(np.asarray(grasps, dtype=np.float64).reshape(-1, 17))
+
+    def _best_valid_per_seed(self, grasps: np.ndarray, seeds: np.ndarray, inp: DetectorInput,
+                             cd_cloud: np.ndarray, counts: dict) -> tuple[np.ndarray, float]:
+        """Per seed, the best-ranked candidate that survives the jaw fit, the table test and the CD
+        (steps 0-3 of the module docstring), scored ``score x upright ** upright_power``; rows in
+        seed order. Candidates are checked lazily, in rounds: each seed's best candidate first,
+        then the next one of the seeds whose candidate failed. The fit and the checks are per
+        candidate and leave the ranking (score, rotation) as it was, so this returns what
+        checking every candidate and keeping each seed's best would, at a fraction of the fits.
+        Fills ``counts`` (``checked``: candidates fitted and tested; ``table_ok`` / ``cd_ok``: of
+        those, passing the table test / both). Returns ``(grasps, seconds spent in the fits)``."""
+        from sbgrasp.grasp import SCORE
+
+        g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
+        seeds = np.asarray(seeds).reshape(-1)
+        if self.upright_power > 0 and len(g):
+            _, R, _ = _world_grasps(g, inp)
+            g[:, SCORE] *= np.clip(-R[:, 2, 0], 0.0, 1.0) ** self.upright_power
+        order = np.lexsort((-g[:, SCORE], seeds))  # by seed, best first, ties by index
+        group_start = np.ones(len(order), dtype=bool)
+        group_start[1:] = seeds[order][1:] != seeds[order][:-1]
+        group = np.cumsum(group_start) - 1                     # seed group of each sorted row
+        rank = np.arange(len(order)) - np.flatnonzero(group_start)[group]
+        n_groups = int(group[-1]) + 1 if len(order) else 0
+        chosen = np.full(n_groups, -1, dtype=np.int64)         # row index into ``out`` per group
+        out = g.copy()
+        fitter = detector = None
+        if self.fit_width and len(g):
+            from sbgrasp.nn.collision import JawFit
+
+            fitter = JawFit(cd_cloud)
+        if self.collision_detection and len(g):
+            from sbgrasp.nn.collision import ModelFreeCollisionDetector
+
+            detector = ModelFreeCollisionDetector(cd_cloud, self.collision_config)
+        checked = table_ok = cd_ok = 0
+        t_fit = 0.0
+        for r in range(int(rank.max()) + 1 if len(order) else 0):
+            pick = (rank == r) & (chosen[group] < 0)
+            if not pick.any():
+                break
+            rows, grp = order[pick], group[pick]
+            batch = g[rows]
+            t = time.perf_counter()
+            if fitter is not None:
+                batch = fitter.fit(batch, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
+            t_fit += time.perf_counter() - t
+            ok = np.ones(len(rows), dtype=bool)
+            if detector is not None:
+                batch, ok = fit_above_table(batch, inp)
+                table_ok += int(ok.sum())
+                if ok.any():
+                    collide, empty = detector.detect(batch[ok])
+                    ok[np.flatnonzero(ok)] = ~collide & ~empty
+                cd_ok += int(ok.sum())
+            checked += len(rows)
+            out[rows[ok]] = batch[ok]
+            chosen[grp[ok]] = rows[ok]
+        if detector is not None:
+            counts.update(checked=checked, table_ok=table_ok, cd_ok=cd_ok)
+        return out[chosen[chosen >= 0]], t_fit
 
 
 def _factory(variant: str, strategy: str):

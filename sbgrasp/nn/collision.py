@@ -125,61 +125,88 @@ def filter_collisions(grasps: np.ndarray, scene_points: np.ndarray, config: Coll
 def fit_width_to_points(grasps: np.ndarray, scene_points: np.ndarray, clearance_m: float | None = None,
                         voxel_m: float = 0.002, finger_length_m: float = FINGER_LENGTH_M,
                         finger_width_m: float = FINGER_WIDTH_M, center: bool = False, chunk: int = 32) -> np.ndarray:
-    """Fit each grasp's jaws to the points they would close on.
+    """Fit each grasp's jaws to the points they would close on: :class:`JawFit` in one call
+    (see there). Returns a copy, (n, 17)."""
+    return JawFit(scene_points, voxel_m, finger_length_m, finger_width_m, chunk).fit(grasps, clearance_m, center)
+
+
+class JawFit:
+    """Fit grasps' jaws to the points they would close on.
+
+    ``JawFit(scene_points (N, 3), voxel_m=0.002).fit(grasps (n, 17), clearance_m, center)``: the
+    scene cloud (same frame as the grasps) is voxelised once (``voxel_m``), so that one scene can
+    be fitted in several calls at the cost of one.
 
     The points in the jaws' reach (gripper frame ``depth - finger_length < x < depth``,
     ``|z| < height / 2``, ``|y| <= width / 2 + finger_width``: between the fingers or where a
-    finger would be; scene cloud voxelised at ``voxel_m``, same frame as the grasps) span
-    ``y_lo <= y <= y_hi``. Without ``center`` the jaws stay where they are and the opening
-    becomes ``2 max(|y_lo|, |y_hi|) + 2 clearance``; with ``center`` the grasp point moves along
-    the closing axis to the middle of the span and the opening becomes
+    finger would be) span ``y_lo <= y <= y_hi``. Without ``center`` the jaws stay where they are
+    and the opening becomes ``2 max(|y_lo|, |y_hi|) + 2 clearance``; with ``center`` the grasp
+    point moves along the closing axis to the middle of the span and the opening becomes
     ``y_hi - y_lo + 2 clearance`` (the antipodal sampler's placement). Either way the opening is
     capped at ``MAX_WIDTH_M``: a network opening too narrow for the part it is on (a finger
     would land on it) widens, one wider than needed narrows. ``clearance_m`` defaults to
     ``JAW_CLEARANCE_M`` (the one opening definition, :func:`sbgrasp.grasp.jaw_opening`). A grasp
     with no point in reach is unchanged (the CD's empty test drops it). Run the CD afterwards.
-    Returns a copy, (n, 17)."""
-    from sbgrasp.grasp import JAW_CLEARANCE_M, MAX_WIDTH_M
+    """
 
-    clearance = JAW_CLEARANCE_M if clearance_m is None else float(clearance_m)
-    g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17).copy()
-    n = len(g)
-    P = voxel_downsample(scene_points, voxel_m)
-    if n == 0 or len(P) == 0:
-        return g
-    R = g[:, ROT].reshape(n, 3, 3)
-    t, d, h, w = g[:, TRANS], g[:, DEPTH], g[:, HEIGHT], g[:, WIDTH]
-    # only points within the reach box's circumscribed sphere can be in it: grasps are taken in
-    # spatially sorted chunks, each against the points inside its chunk's spheres' bounding box
-    half = np.stack([np.full(n, finger_length_m / 2), w / 2 + finger_width_m, h / 2], axis=1)
-    centre = t + R[:, :, 0] * (d - finger_length_m / 2)[:, None]
-    radius = np.linalg.norm(half, axis=1) + 1e-6
-    order = np.lexsort((centre[:, 1], np.floor(centre[:, 0] / 0.03)))
-    lo = np.full(n, np.inf)
-    hi = np.full(n, -np.inf)
-    Pt = torch.from_numpy(P).float()
-    with torch.no_grad():
-        for s0 in range(0, n, chunk):
-            sel = order[s0:s0 + chunk]
+    def __init__(self, scene_points: np.ndarray, voxel_m: float = 0.002, finger_length_m: float = FINGER_LENGTH_M,
+                 finger_width_m: float = FINGER_WIDTH_M, chunk: int = 32):
+        P = voxel_downsample(scene_points, voxel_m)
+        order = np.argsort(P[:, 0], kind="stable") if len(P) else np.zeros(0, dtype=np.int64)
+        self.points = P[order]                      # sorted by x: a chunk's box is a slice in x
+        self._x = np.ascontiguousarray(self.points[:, 0])
+        self._pt = torch.from_numpy(self.points).float()
+        self.finger_length_m = float(finger_length_m)
+        self.finger_width_m = float(finger_width_m)
+        self.chunk = int(chunk)
+
+    @torch.no_grad()
+    def fit(self, grasps: np.ndarray, clearance_m: float | None = None, center: bool = False) -> np.ndarray:
+        """The fitted copy of ``grasps (n, 17)``."""
+        from sbgrasp.grasp import JAW_CLEARANCE_M, MAX_WIDTH_M
+
+        clearance = JAW_CLEARANCE_M if clearance_m is None else float(clearance_m)
+        g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17).copy()
+        n = len(g)
+        P, Pt = self.points, self._pt
+        fl, fw = self.finger_length_m, self.finger_width_m
+        if n == 0 or len(P) == 0:
+            return g
+        R = g[:, ROT].reshape(n, 3, 3)
+        t, d, h, w = g[:, TRANS], g[:, DEPTH], g[:, HEIGHT], g[:, WIDTH]
+        # only points within the reach box's circumscribed sphere can be in it: grasps are taken in
+        # spatially sorted chunks, each against the points inside its chunk's spheres' bounding box
+        half = np.stack([np.full(n, fl / 2), w / 2 + fw, h / 2], axis=1)
+        centre = t + R[:, :, 0] * (d - fl / 2)[:, None]
+        radius = np.linalg.norm(half, axis=1) + 1e-6
+        order = np.lexsort((centre[:, 1], np.floor(centre[:, 0] / 0.03)))
+        lo = np.full(n, np.inf)
+        hi = np.full(n, -np.inf)
+        for s0 in range(0, n, self.chunk):
+            sel = order[s0:s0 + self.chunk]
             box_lo = (centre[sel] - radius[sel, None]).min(axis=0)
             box_hi = (centre[sel] + radius[sel, None]).max(axis=0)
-            pts = Pt[torch.from_numpy(np.all((P >= box_lo) & (P <= box_hi), axis=1))]
-            if len(pts) == 0:
+            i0 = int(np.searchsorted(self._x, box_lo[0], side="left"))
+            i1 = int(np.searchsorted(self._x, box_hi[0], side="right"))
+            sub = P[i0:i1]
+            m = np.all((sub[:, 1:] >= box_lo[1:]) & (sub[:, 1:] <= box_hi[1:]), axis=1)
+            if not m.any():
                 continue
+            pts = Pt[i0:i1][torch.from_numpy(m)]
             q = gripper_frame(pts, torch.from_numpy(R[sel]).float(), torch.from_numpy(t[sel]).float())
             y = q[..., 1]
             ds = torch.from_numpy(d[sel]).float()[:, None]
-            inside = ((q[..., 2].abs() < torch.from_numpy(h[sel] / 2).float()[:, None]) & (q[..., 0] > ds - finger_length_m)
-                      & (q[..., 0] < ds) & (y.abs() <= torch.from_numpy(w[sel] / 2 + finger_width_m).float()[:, None]))
+            inside = ((q[..., 2].abs() < torch.from_numpy(h[sel] / 2).float()[:, None]) & (q[..., 0] > ds - fl)
+                      & (q[..., 0] < ds) & (y.abs() <= torch.from_numpy(w[sel] / 2 + fw).float()[:, None]))
             lo[sel] = torch.where(inside, y, torch.full_like(y, np.inf)).min(dim=1).values.double().numpy()
             hi[sel] = torch.where(inside, y, torch.full_like(y, -np.inf)).max(dim=1).values.double().numpy()
-    has = np.isfinite(lo)
-    lo, hi = lo[has], hi[has]
-    if center:
-        idx = np.flatnonzero(has)
-        g[idx, 13:16] += g[idx, ROT].reshape(-1, 3, 3)[:, :, 1] * (0.5 * (lo + hi))[:, None]
-        need = hi - lo
-    else:
-        need = 2.0 * np.maximum(np.abs(lo), np.abs(hi))
-    g[has, WIDTH] = np.minimum(MAX_WIDTH_M, need + 2.0 * clearance)
-    return g
+        has = np.isfinite(lo)
+        lo, hi = lo[has], hi[has]
+        if center:
+            idx = np.flatnonzero(has)
+            g[idx, 13:16] += g[idx, ROT].reshape(-1, 3, 3)[:, :, 1] * (0.5 * (lo + hi))[:, None]
+            need = hi - lo
+        else:
+            need = 2.0 * np.maximum(np.abs(lo), np.abs(hi))
+        g[has, WIDTH] = np.minimum(MAX_WIDTH_M, need + 2.0 * clearance)
+        return g
