@@ -78,6 +78,18 @@ def bn_momentum(epoch: int, init: float = 0.5, decay: float = 0.5, step: int = 2
     return max(init * decay ** (epoch // step), floor)
 
 
+#: grasp-loss switches: a segmentation net neither has the heads they train nor depends on them
+GRASP_LOSS_FIELDS = ("score_loss", "angle_loss", "width_target")
+
+
+def _init_config(init, run):
+    """The ``--init`` checkpoint's config as this run sees it: for a segmentation net the grasp-loss
+    switches (absent from checkpoints older than them) are the run's."""
+    if run.variant == "seg":
+        return init.replace(**{f: getattr(run, f) for f in GRASP_LOSS_FIELDS})
+    return init
+
+
 def model_config_for(tc: TrainConfig):
     """The ``ModelConfig`` of a training run (variant, preset, ablation switches)."""
     ov = dict(tc.overrides)
@@ -247,9 +259,10 @@ class Trainer:
             history = list(ex.get("history", []))
         elif tc.init:
             model, _ = load_checkpoint(tc.init, variant=mcfg.variant, preset=mcfg.preset, eval_mode=False)
-            if model.config != mcfg:
+            if _init_config(model.config, mcfg) != mcfg:
                 raise CheckpointError(f"--init {tc.init} has another model config than this run; "
                                       "use weights trained with the same model and switches")
+            model.config = mcfg
             meta = {}
         else:
             model = build_model(mcfg)
