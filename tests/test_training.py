@@ -242,6 +242,34 @@ def test_init_starts_from_given_weights_and_checks_their_config(tiny_data, tmp_p
                   init=str(full / "final.pt")))
 
 
+def test_init_of_a_seg_net_from_a_checkpoint_older_than_the_grasp_loss_switches(tiny_data, tmp_path):
+    """The shipped seg net predates score_loss / angle_loss / width_target (grasp-head switches it
+    has no heads for): it initialises a seg run, whose checkpoints then carry the run's config;
+    a grasp model without them still refuses."""
+    from sbgrasp.nn.checkpoint import CheckpointError, load_checkpoint
+    from sbgrasp.training.trainer import GRASP_LOSS_FIELDS, train
+
+    def strip(src, dst):
+        ck = torch.load(src, map_location="cpu", weights_only=False)
+        for f in GRASP_LOSS_FIELDS:
+            ck["config"].pop(f)
+        torch.save(ck, dst)
+        return str(dst)
+
+    seg = tmp_path / "seg"
+    train(_tc(tiny_data, seg, model="seg", epochs=1, max_frames=1, augment=False))
+    old = strip(seg / "final.pt", tmp_path / "old_seg.pt")
+    assert load_checkpoint(old, variant="seg", preset="tiny")[0].config.score_loss != "dense"  # the legacy value
+    train(_tc(tiny_data, tmp_path / "tuned", model="seg", epochs=1, max_frames=1, augment=False, init=old))
+    cfg = load_checkpoint(tmp_path / "tuned" / "final.pt", variant="seg", preset="tiny")[0].config
+    assert cfg.score_loss == "dense" and cfg.width_target == "opening"
+    base = tmp_path / "base"
+    train(_tc(tiny_data, base, epochs=1, max_frames=1, augment=False))
+    with pytest.raises(CheckpointError, match="--init"):
+        train(_tc(tiny_data, tmp_path / "b2", epochs=1, max_frames=1,
+                  init=strip(base / "final.pt", tmp_path / "old_base.pt")))
+
+
 def test_cli_train_checks_init_and_single_object_crops(tiny_data, tmp_path, capsys):
     from sbgrasp.cli import main
 
