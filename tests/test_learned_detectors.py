@@ -112,7 +112,7 @@ class _NoClusters(torch.nn.Module):
         logits[..., 0] = 1.0
         return {"fg_logits": logits, "center_offsets": torch.zeros(B, N, 3)}
 
-    def segment(self, points, pred=None):
+    def segment(self, points, pred=None, **caps):
         return [torch.full((points.shape[1],), -1, dtype=torch.long) for _ in range(points.shape[0])]
 
 
@@ -456,6 +456,34 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
 
     ev = load_for_evaluation("baseline", weights=tiny_weights["baseline"]).inner
     assert ev.fit_width is False and ev.upright_power == 0.0 and ev.all_seeds
+
+
+def test_obs_cluster_caps_reach_the_mean_shift_and_are_recorded(observation, tiny_weights, monkeypatch):
+    import sbgrasp.nn.segnet as segnet
+    from sbgrasp.detectors.learned import CLUSTER_MAX_SEEDS, CLUSTER_MAX_VOTES
+
+    seen = []
+    real = segnet.mean_shift_cluster
+
+    def spy(votes, **kw):
+        seen.append(kw)
+        return real(votes, **kw)
+
+    monkeypatch.setattr(segnet, "mean_shift_cluster", spy)
+    inp = _inp(observation)
+    default = _detector("full+obs", tiny_weights).inner
+    default.detect(inp)
+    # the default seed cap: CLUSTER_MAX_SEEDS, or the seg net's own when lower (tiny preset: 128)
+    assert seen[-1]["max_seeds"] == min(CLUSTER_MAX_SEEDS, default.seg_model.config.ms_max_seeds) == 128
+    assert seen[-1]["max_votes"] == CLUSTER_MAX_VOTES
+    det = _detector("full+obs", tiny_weights, cluster_max_seeds=7, cluster_max_votes=300).inner
+    det.detect(inp)
+    assert seen[-1]["max_seeds"] == 7 and seen[-1]["max_votes"] == 300
+    s = det.settings()
+    assert s["cluster_max_seeds"] == 7 and s["cluster_max_votes"] == 300
+    assert "cluster_max_seeds" not in _detector("full+fs", tiny_weights).inner.settings()  # FS does not cluster
+    with pytest.raises(ValueError, match="cluster_max_seeds"):
+        _detector("full+obs", tiny_weights, cluster_max_seeds=0)
 
 
 def _script(name):

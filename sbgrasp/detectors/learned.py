@@ -22,7 +22,9 @@ default ``FG_HEIGHT_M``), ``upright_power`` (view choice and ranking weighted by
 network's own), ``fit_width`` (``"center"`` default: opening and grasp point fitted to the points
 in the jaws' reach, ``True`` opening only, ``False`` the network's), ``fit_clearance_m`` (the
 fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.01),
-``collision_config`` (a :class:`sbgrasp.nn.collision.CollisionConfig` or a dict of its fields).
+``collision_config`` (a :class:`sbgrasp.nn.collision.CollisionConfig` or a dict of its fields),
+``cluster_max_seeds`` / ``cluster_max_votes`` (OBS: the mean shift's seed and vote caps; default
+``CLUSTER_MAX_SEEDS`` = 256, or the seg net's ``ms_max_seeds`` if lower, / ``CLUSTER_MAX_VOTES`` = 2048).
 ``settings()`` returns them all, as the trial runner records them.
 
 Preprocessing (matches the training samples of :class:`sbgrasp.data.GraspDataset`): the
@@ -47,7 +49,8 @@ candidate per depth bin (``nn.decode``); then
    (those within ``table_band_m`` of the plane, which step 1 handles exactly: noisy table
    points would otherwise reject grasps whose fingertips pass just above it);
 3. scores times ``upright ** upright_power``; per seed the best surviving candidate, sorted by
-   score.
+   score. Steps 0-2 run lazily in rank order (each seed's best candidate first, the next only
+   where it failed): the same grasps as checking every candidate, with a fraction of the fits.
 
 ``last_timing`` holds the seconds of the last call split into ``preprocess`` /
 ``network`` / ``decode`` / ``cd``; ``last_counts`` the candidate counts after each step.
@@ -70,6 +73,8 @@ TABLE_CLEARANCE_M = 0.0015  # fingertips at least this far above the table (the 
 FG_HEIGHT_M = 0.01          # foreground: points more than this above the table plane
 UPRIGHT_POWER = 8.0         # view choice and ranking weighted by upright ** 8 (upright = -approach_z, world)
 FIT_CLEARANCE_M = 0.01      # fit_width: per side, past the visible points (the antipodal sampler's width margin / 2)
+CLUSTER_MAX_SEEDS = 256     # OBS mean shift: at most this many seeds (strided votes) ...
+CLUSTER_MAX_VOTES = 2048    # ... shifted over at most this many (strided) votes
 MIN_DEPTH_M = 0.004         # a depth-shortened grasp keeps at least this much fingertip past its point
 
 _MODEL_CACHE: dict = {}
@@ -201,7 +206,8 @@ class LearnedDetector:
                  collision_config=None, min_seeds: int = DEFAULT_MIN_SEEDS, all_seeds: bool = False,
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
                  fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
-                 fit_clearance_m: float = FIT_CLEARANCE_M):
+                 fit_clearance_m: float = FIT_CLEARANCE_M, cluster_max_seeds: int | None = None,
+                 cluster_max_votes: int = CLUSTER_MAX_VOTES):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -235,6 +241,14 @@ class LearnedDetector:
         if strategy != "plain":
             self.seg_weights_file = Path(seg_weights or weights_path("seg", self.config.preset))
             self.seg_model, self.seg_meta = _load(self.seg_weights_file, "seg")
+        if cluster_max_seeds is None:  # the seg net's own cap, if lower
+            cluster_max_seeds = min(CLUSTER_MAX_SEEDS, self.seg_model.config.ms_max_seeds) if self.seg_model \
+                else CLUSTER_MAX_SEEDS
+        self.cluster_max_seeds = int(cluster_max_seeds)
+        self.cluster_max_votes = int(cluster_max_votes)
+        if self.cluster_max_seeds < 1 or self.cluster_max_votes < 1:
+            raise ValueError(f"cluster_max_seeds and cluster_max_votes must be >= 1, got "
+                             f"{cluster_max_seeds!r}, {cluster_max_votes!r}")
         self.seed = int(seed)
         self.min_seeds = int(min_seeds)
         self.all_seeds = bool(all_seeds)
@@ -277,6 +291,8 @@ class LearnedDetector:
                "upright_power": self.upright_power, "seed": self.seed, "weights": weights(self.weights_file)}
         if self.seg_model is not None:
             out["seg_weights"] = weights(self.seg_weights_file)
+            if self.strategy == "obs":
+                out.update(cluster_max_seeds=self.cluster_max_seeds, cluster_max_votes=self.cluster_max_votes)
         return out
 
     def _view_weights(self, inp: DetectorInput):
@@ -310,7 +326,9 @@ class LearnedDetector:
         with torch.no_grad():
             pred = predict_with_sampling(self.model, x, self.strategy, seg_model=self.seg_model,
                                          graspable_only=graspable_only, min_seeds=self.min_seeds,
-                                         view_weights=view_weights)
+                                         view_weights=view_weights,
+                                         cluster={"max_seeds": self.cluster_max_seeds,
+                                                  "max_votes": self.cluster_max_votes})
         t2 = time.perf_counter()
         # float64 rows, widths clipped in float64 (a float32 0.1 reads 0.1000000015)
         grasps, seeds = decode_candidates(pred, graspable_only=graspable_only, min_seeds=self.min_seeds,

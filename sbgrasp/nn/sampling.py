@@ -68,13 +68,15 @@ def object_balanced_sample(points: torch.Tensor, instance: torch.Tensor, m: int)
 def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", seg_model=None,
                           seg_labels: list[torch.Tensor] | None = None,
                           graspable_only: bool = False, min_seeds: int = 0,
-                          view_weights: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+                          view_weights: torch.Tensor | None = None,
+                          cluster: dict | None = None) -> dict[str, torch.Tensor]:
     """Run ``model`` (a ``GraspNetModel``) on ``points (B, N, 3)`` with the given seed strategy.
 
     ``seg_model`` (a ``SegNet``) is needed for fs / obs unless ``seg_labels`` (per-frame
     ``(N,)`` instance labels, -1 = background) are given. ``graspable_only`` is passed to
     ``GraspNetModel.predict`` (crop only the seeds predicted graspable), and so is
-    ``view_weights (B, V)`` (the top view maximises view score x weight).
+    ``view_weights (B, V)`` (the top view maximises view score x weight). ``cluster`` (OBS):
+    keywords for ``SegNet.segment`` (``max_seeds`` / ``max_votes`` of the mean shift).
     """
     if strategy not in STRATEGIES:
         raise ValueError(f"unknown sampling strategy {strategy!r}; expected one of {STRATEGIES}")
@@ -90,7 +92,7 @@ def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", 
             seg_pred = seg_model(points)
             fg_masks = seg_pred["fg_logits"].argmax(-1) == 1
             if strategy == "obs":
-                seg_labels = seg_model.segment(points, seg_pred)
+                seg_labels = seg_model.segment(points, seg_pred, **(cluster or {}))
         new_inds = seed_inds.clone()
         for b in range(B):
             if strategy == "fs":

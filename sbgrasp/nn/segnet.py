@@ -64,8 +64,11 @@ class SegNet(nn.Module):
                 "center_offsets": self.offset_head(f0).transpose(1, 2)}
 
     @torch.no_grad()
-    def segment(self, points: torch.Tensor, pred: dict | None = None) -> list[torch.Tensor]:
-        """Instance labels per frame (list of ``(N,)`` int64; -1 = background)."""
+    def segment(self, points: torch.Tensor, pred: dict | None = None, max_seeds: int | None = None,
+                max_votes: int = 4096) -> list[torch.Tensor]:
+        """Instance labels per frame (list of ``(N,)`` int64; -1 = background). ``max_seeds``
+        (default ``config.ms_max_seeds``) / ``max_votes``: the mean shift's caps (see
+        :func:`mean_shift_cluster`)."""
         if pred is None:
             pred = self.forward(points)
         cfg = self.config
@@ -77,7 +80,8 @@ class SegNet(nn.Module):
                 votes = points[b, fg] + pred["center_offsets"][b, fg]
                 labels[fg] = mean_shift_cluster(votes, sigma=cfg.ms_sigma_m, iters=cfg.ms_iters,
                                                 merge_radius=cfg.ms_merge_radius_m, min_points=cfg.ms_min_points,
-                                                max_seeds=cfg.ms_max_seeds)
+                                                max_seeds=cfg.ms_max_seeds if max_seeds is None else int(max_seeds),
+                                                max_votes=int(max_votes))
             out.append(labels)
         return out
 
