@@ -106,7 +106,7 @@ def test_detector_is_deterministic(tiny_weights, observation):
 class _NoClusters(torch.nn.Module):
     """A segmentation 'net' that finds nothing: all points background, K = 0 clusters."""
 
-    def forward(self, points):
+    def forward(self, points, **shared):
         B, N, _ = points.shape
         logits = torch.zeros(B, N, 2)
         logits[..., 0] = 1.0

@@ -125,6 +125,29 @@ def test_segnet_shapes_and_loss():
     assert len(labels) == 2 and labels[0].shape == (pts.shape[1],) and labels[0].dtype == torch.long
 
 
+def test_segnet_reuses_the_grasp_nets_sa1_grouping_with_the_same_answer():
+    """FPS is greedy from index 0 and ball-query rows are per centre: the seg net's SA1 (fewer
+    centres, same radius and samples) is a prefix of the grasp net's, so sharing it changes nothing."""
+    from sbgrasp.nn.encoder import BallGrouping
+
+    seg = tiny("seg").eval()
+    grasp = build_model(make_config("full", "tiny", sa1_npoint=2 * seg.config.sa1_npoint)).eval()
+    pts, _ = scene(2, seg.config.num_points)
+    with torch.no_grad():
+        g = grasp.encode(pts)["sa1_grouping"]
+        assert g.serves(seg.encoder.sa1.npoint, seg.encoder.sa1.radius, seg.encoder.sa1.nsample)
+        alone, shared = seg(pts), seg(pts, sa1_grouping=g)
+        for k in alone:
+            assert torch.equal(alone[k], shared[k]), k
+        # a grouping that does not serve (another radius) is ignored, not misused
+        other = BallGrouping(g.inds, g.idx, g.radius * 2, g.nsample)
+        assert not other.serves(seg.encoder.sa1.npoint, seg.encoder.sa1.radius, seg.encoder.sa1.nsample)
+        assert torch.equal(seg(pts, sa1_grouping=other)["center_offsets"], alone["center_offsets"])
+        # ... and a wrong one that claims to serve would change the answer (the test can fail)
+        wrong = BallGrouping(g.inds.flip(1), g.idx.flip(1), g.radius, g.nsample)
+        assert not torch.equal(seg(pts, sa1_grouping=wrong)["center_offsets"], alone["center_offsets"])
+
+
 def test_gate_is_sigmoid_conv_times_seed():
     m = tiny("full").eval()
     g = m.grouping

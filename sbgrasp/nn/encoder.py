@@ -8,6 +8,7 @@ No feature propagation (the segmentation net adds it, see ``segnet``).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Sequence
 
 import torch
@@ -45,6 +46,23 @@ def shared_mlp1d(channels: Sequence[int], last_act: bool = True) -> nn.Sequentia
     return nn.Sequential(*layers)
 
 
+@dataclass(frozen=True)
+class BallGrouping:
+    """A set abstraction's FPS centres and ball-query neighbours on one cloud: ``inds (B, S)``,
+    ``idx (B, S, nsample)`` (into the cloud), for ``radius`` (metres) and ``nsample``. FPS is
+    greedy from index 0, so the first ``s`` centres of an ``S``-centre grouping are the
+    ``s``-centre FPS; the rows of the ball query are per centre: another set abstraction on the
+    same cloud with the same radius and sample count and ``npoint <= S`` reuses the prefix."""
+
+    inds: torch.Tensor
+    idx: torch.Tensor
+    radius: float
+    nsample: int
+
+    def serves(self, npoint: int, radius: float, nsample: int) -> bool:
+        return self.radius == radius and self.nsample == nsample and self.inds.shape[1] >= npoint
+
+
 class SetAbstraction(nn.Module):
     """PointNet++ set abstraction: FPS centres, ball query, shared MLP on [xyz/r, features], max-pool.
 
@@ -59,16 +77,26 @@ class SetAbstraction(nn.Module):
         self.mlp = shared_mlp2d([in_channels + 3, *mlp])
         self.out_channels = int(mlp[-1])
 
-    def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None):
-        inds = furthest_point_sample(xyz, self.npoint)
+    def forward(self, xyz: torch.Tensor, features: torch.Tensor | None = None,
+                grouping: BallGrouping | None = None):
+        """``grouping``: the FPS / ball query of another set abstraction on the same ``xyz``,
+        reused when it serves this one (:meth:`BallGrouping.serves`); see :meth:`group`."""
+        inds, idx = self.group(xyz, grouping)
         new_xyz = gather_points(xyz, inds)
-        idx = ball_query(xyz, new_xyz, self.radius, self.nsample)  # (B, S, ns)
         grouped = (gather_points(xyz, idx) - new_xyz.unsqueeze(2)) / self.radius  # (B, S, ns, 3)
         grouped = grouped.permute(0, 3, 1, 2)  # (B, 3, S, ns)
         if features is not None:
             grouped = torch.cat([grouped, gather_features(features, idx)], dim=1)
         out = max_last(self.mlp(grouped))  # (B, C', S)
         return new_xyz, out, inds
+
+    @torch.no_grad()
+    def group(self, xyz: torch.Tensor, grouping: BallGrouping | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """FPS centres ``(B, npoint)`` and ball-query neighbours ``(B, npoint, nsample)`` of ``xyz``."""
+        if grouping is not None and grouping.serves(self.npoint, self.radius, self.nsample):
+            return grouping.inds[:, :self.npoint], grouping.idx[:, :self.npoint]
+        inds = furthest_point_sample(xyz, self.npoint)
+        return inds, ball_query(xyz, gather_points(xyz, inds), self.radius, self.nsample)  # (B, S, ns)
 
 
 class PointTransformerLayer(nn.Module):
@@ -123,6 +151,7 @@ class PointEncoder(nn.Module):
 
     - ``sa1_xyz (B, S1, 3)``, ``sa1_features (B, C1, S1)``, ``sa1_inds (B, S1)`` (into N)
     - ``seed_xyz (B, M, 3)``, ``seed_features (B, C, M)``, ``seed_inds (B, M)`` (into N)
+    - ``sa1_grouping``: SA1's :class:`BallGrouping` (FPS centres and neighbours)
     """
 
     def __init__(self, sa1_npoint: int, sa1_radius: float, sa1_nsample: int, sa1_mlp: Sequence[int],
@@ -135,10 +164,13 @@ class PointEncoder(nn.Module):
         self.pt2 = PointTransformerBlock(self.sa2.out_channels, transformer_k) if use_transformer else None
         self.out_channels = self.sa2.out_channels
 
-    def forward(self, points: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, points: torch.Tensor, sa1_grouping: BallGrouping | None = None) -> dict:
+        """``sa1_grouping``: another encoder's ``sa1_grouping`` on the same ``points`` (reused by
+        SA1 when it serves: the seg net's SA1 is a prefix of the grasp net's)."""
         if points.dim() != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
-        xyz1, f1, i1 = self.sa1(points, None)
+        g1 = self.sa1.group(points, sa1_grouping)
+        xyz1, f1, i1 = self.sa1(points, None, BallGrouping(*g1, self.sa1.radius, self.sa1.nsample))
         if self.pt1 is not None:
             f1 = self.pt1(xyz1, f1)
         xyz2, f2, i2 = self.sa2(xyz1, f1)
@@ -146,6 +178,7 @@ class PointEncoder(nn.Module):
             f2 = self.pt2(xyz2, f2)
         return {
             "sa1_xyz": xyz1, "sa1_features": f1, "sa1_inds": i1,
+            "sa1_grouping": BallGrouping(*g1, self.sa1.radius, self.sa1.nsample),
             "seed_xyz": xyz2, "seed_features": f2, "seed_inds": torch.gather(i1, 1, i2),
         }
 

@@ -89,7 +89,7 @@ def predict_with_sampling(model, points: torch.Tensor, strategy: str = "plain", 
     if strategy != "plain":
         fg_masks = None
         if seg_labels is None:
-            seg_pred = seg_model(points)
+            seg_pred = seg_model(points, sa1_grouping=enc.get("sa1_grouping"))  # SA1 FPS / ball query shared
             fg_masks = seg_pred["fg_logits"].argmax(-1) == 1
             if strategy == "obs":
                 seg_labels = seg_model.segment(points, seg_pred, **(cluster or {}))

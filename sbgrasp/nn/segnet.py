@@ -56,8 +56,10 @@ class SegNet(nn.Module):
         self.fg_head = shared_mlp1d([c, h, 2], last_act=False)
         self.offset_head = shared_mlp1d([c, h, 3], last_act=False)
 
-    def forward(self, points: torch.Tensor) -> dict[str, torch.Tensor]:
-        enc = self.encoder(points)
+    def forward(self, points: torch.Tensor, sa1_grouping=None) -> dict[str, torch.Tensor]:
+        """``sa1_grouping``: the grasp net's SA1 grouping on the same ``points``
+        (:class:`sbgrasp.nn.encoder.BallGrouping`), reused when it serves (same answer, less work)."""
+        enc = self.encoder(points, sa1_grouping)
         f1 = self.fp1(enc["sa1_xyz"], enc["seed_xyz"], enc["seed_features"], enc["sa1_features"])
         f0 = self.fp2(points, enc["sa1_xyz"], f1, None)
         return {"fg_logits": self.fg_head(f0).transpose(1, 2),
