@@ -176,6 +176,18 @@ def test_model_overfits_two_frames(tiny_data):
     assert after["loss"] < 0.5 * before["loss"], (before, after)
 
 
+def test_seg_net_overfits_two_frames(tiny_data):
+    """The seg net fits two frames it sees 300 times: foreground nearly perfect, centre votes
+    within a centimetre (they start at decimetres)."""
+    from sbgrasp.training.overfit import overfit_seg
+
+    r = overfit_seg(str(tiny_data), "tiny", frames=2, iters=300, lr=3e-3, seed=1, log_every=1000)
+    before, after = r["before"], r["after"]
+    assert after["fg_acc"] > 0.97, after
+    assert after["vote_err_median_m"] < 0.01, after
+    assert after["vote_err_median_m"] < 0.25 * before["vote_err_median_m"], (before, after)
+
+
 def test_loader_workers_give_the_same_training(tiny_data, tmp_path):
     """Samples depend only on (seed, epoch, index): worker processes change nothing but speed."""
     from sbgrasp.training.trainer import train

@@ -12,6 +12,8 @@ frames, how often the decoded choice is a labelled grasp:
   :mod:`sbgrasp.nn.decode` emits with ``read="grid"``).
 
 Run: ``python -m sbgrasp.training.overfit DATA --model baseline --frames 2 --iters 300``.
+``--model seg``: the segmentation net on the same frames (:func:`overfit_seg`: foreground
+accuracy and the median error of the centre votes, before and after).
 """
 
 from __future__ import annotations
@@ -49,10 +51,11 @@ def hit_rates(model, pts: torch.Tensor, labels: dict, thresh: float = 0.1) -> di
 
 
 @torch.no_grad()
-def recalibrate_batchnorm(model, pts: torch.Tensor, labels: dict, passes: int = 2) -> None:
+def recalibrate_batchnorm(model, pts: torch.Tensor, labels: dict | None, passes: int = 2) -> None:
     """Recompute every BatchNorm's running statistics for the current weights (cumulative mean
     over ``passes`` training-mode forwards of the batch), so eval mode sees the statistics of the
-    model being evaluated rather than of the weights of the last few steps."""
+    model being evaluated rather than of the weights of the last few steps. ``labels`` None: a
+    model that takes the points alone (the seg net)."""
     bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
     saved = [m.momentum for m in bns]
     for m in bns:
@@ -61,7 +64,10 @@ def recalibrate_batchnorm(model, pts: torch.Tensor, labels: dict, passes: int = 
     was = model.training
     model.train()
     for _ in range(passes):
-        model(pts, labels["grasp_points"], labels["grasp_points_valid"])
+        if labels is None:
+            model(pts)
+        else:
+            model(pts, labels["grasp_points"], labels["grasp_points_valid"])
     for m, mo in zip(bns, saved):
         m.momentum = mo
     model.train(was)
@@ -110,10 +116,72 @@ def overfit(data: str, model: str = "baseline", preset: str = "cpu", frames: int
             "wall_s": time.time() - t0}
 
 
+@torch.no_grad()
+def seg_figures(model, pts: torch.Tensor, instance: torch.Tensor) -> dict:
+    """The seg net's figures in eval mode on one batch: ``fg_acc`` (foreground accuracy over all
+    points) and ``vote_err_median_m`` (median over object points of |point + predicted offset -
+    its instance's centroid|, metres: the offset target of ``losses.seg_loss``)."""
+    was = model.training
+    model.eval()
+    pred = model(pts)
+    model.train(was)
+    fg = instance > 0
+    acc = float(((pred["fg_logits"].argmax(-1) == 1) == fg).float().mean())
+    errs = []
+    for b in range(pts.shape[0]):
+        x, inst = pts[b], instance[b]
+        centre = torch.zeros_like(x)
+        for k in torch.unique(inst[inst > 0]):
+            m = inst == k
+            centre[m] = x[m].mean(0)
+        g = inst > 0
+        errs.append((x[g] + pred["center_offsets"][b][g] - centre[g]).norm(dim=-1))
+    err = torch.cat(errs)
+    return {"fg_acc": acc, "vote_err_median_m": float(err.median()) if err.numel() else float("nan")}
+
+
+def overfit_seg(data: str, preset: str = "cpu", frames: int = 2, iters: int = 300, lr: float = 3e-3,
+                seed: int = 0, log_every: int = 50) -> dict:
+    """:func:`overfit` for the segmentation net: foreground and centre offsets on ``frames`` fixed
+    frames; figures (:func:`seg_figures`) before and after."""
+    from sbgrasp.data.dataset import GraspDataset, SampleConfig
+    from sbgrasp.nn.losses import seg_loss
+    from sbgrasp.nn.models import build_model, make_config
+
+    torch.manual_seed(seed)
+    cfg = make_config("seg", preset)
+    ds = GraspDataset(data, "train", SampleConfig(num_points=cfg.num_points, ncm=False, augment=False, seed=seed))
+    ds.items = ds.items[:frames]
+    samples = [ds[i] for i in range(len(ds))]
+    pts = torch.from_numpy(np.stack([s["point_clouds"] for s in samples]))
+    inst = torch.from_numpy(np.stack([s["cloud_labels"] for s in samples])).long()
+    net = build_model(cfg)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(1, iters))
+    before = seg_figures(net, pts, inst)
+    curve = []
+    t0 = time.time()
+    net.train()
+    for i in range(iters):
+        loss, terms = seg_loss(net(pts), {"instance": inst}, pts)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if (i + 1) % log_every == 0 or i + 1 == iters:
+            rec = {"iter": i + 1, **{k: round(float(v), 4) for k, v in terms.items()}}
+            curve.append(rec)
+            print(json.dumps(rec), flush=True)
+    recalibrate_batchnorm(net, pts, None)
+    after = seg_figures(net, pts, inst)
+    return {"model": "seg", "preset": preset, "frames": frames, "iters": iters, "lr": lr,
+            "before": before, "after": after, "curve": curve, "wall_s": time.time() - t0}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("data")
-    ap.add_argument("--model", default="baseline", choices=("baseline", "full"))
+    ap.add_argument("--model", default="baseline", choices=("baseline", "full", "seg"))
     ap.add_argument("--preset", default="cpu")
     ap.add_argument("--frames", type=int, default=2)
     ap.add_argument("--iters", type=int, default=300)
@@ -126,7 +194,10 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     ov = {k: v for k, v in (("score_loss", a.score_loss), ("angle_loss", a.angle_loss)) if v}
-    res = overfit(a.data, a.model, a.preset, a.frames, a.iters, a.lr, log_every=a.log_every, **ov)
+    if a.model == "seg":
+        res = overfit_seg(a.data, a.preset, a.frames, a.iters, a.lr, log_every=a.log_every)
+    else:
+        res = overfit(a.data, a.model, a.preset, a.frames, a.iters, a.lr, log_every=a.log_every, **ov)
     print(json.dumps({k: res[k] for k in ("before", "after", "wall_s")}, indent=1))
     if a.out:
         from pathlib import Path
