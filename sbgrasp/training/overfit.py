@@ -50,6 +50,26 @@ def hit_rates(model, pts: torch.Tensor, labels: dict, thresh: float = 0.1) -> di
             "angle_ce": float(terms["angle"]), "loss": float(terms["loss"])}
 
 
+def _fit(net, step, iters: int, lr: float, log_every: int) -> list[dict]:
+    """``iters`` training steps of ``net`` on ``step()`` -> ``(loss, terms)`` (Adam + OneCycle to
+    ``lr``, as the trainer); the logged terms every ``log_every`` steps and at the end."""
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(1, iters))
+    curve = []
+    net.train()
+    for i in range(iters):
+        loss, terms = step()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        if (i + 1) % log_every == 0 or i + 1 == iters:
+            rec = {"iter": i + 1, **{k: round(float(v), 4) for k, v in terms.items()}}
+            curve.append(rec)
+            print(json.dumps(rec), flush=True)
+    return curve
+
+
 @torch.no_grad()
 def recalibrate_batchnorm(model, pts: torch.Tensor, labels: dict | None, passes: int = 2) -> None:
     """Recompute every BatchNorm's running statistics for the current weights (cumulative mean
@@ -91,24 +111,15 @@ def overfit(data: str, model: str = "baseline", preset: str = "cpu", frames: int
     pts, labels = batch_to_labels(collate_fn([ds[i] for i in range(len(ds))]))
     net = build_model(cfg)
     sbl = _sbl_weights(data) if (cfg.variant == "full" and cfg.sbl) else None
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(1, iters))  # as the trainer
     before = hit_rates(net, pts, labels)
-    curve = []
     t0 = time.time()
-    net.train()
-    for i in range(iters):
+
+    def step():
         pred = net(pts, labels["grasp_points"], labels["grasp_points_valid"])
-        loss, terms = grasp_loss(pred, labels, sbl_weights=sbl, alpha=cfg.loss_alpha,
-                                 score_loss=cfg.score_loss, angle_loss=cfg.angle_loss)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        if (i + 1) % log_every == 0 or i + 1 == iters:
-            rec = {"iter": i + 1, **{k: round(float(v), 4) for k, v in terms.items()}}
-            curve.append(rec)
-            print(json.dumps(rec), flush=True)
+        return grasp_loss(pred, labels, sbl_weights=sbl, alpha=cfg.loss_alpha,
+                          score_loss=cfg.score_loss, angle_loss=cfg.angle_loss)
+
+    curve = _fit(net, step, iters, lr, log_every)
     recalibrate_batchnorm(net, pts, labels)
     after = hit_rates(net, pts, labels)
     return {"model": model, "preset": preset, "frames": frames, "iters": iters, "lr": lr,
@@ -156,22 +167,9 @@ def overfit_seg(data: str, preset: str = "cpu", frames: int = 2, iters: int = 30
     pts = torch.from_numpy(np.stack([s["point_clouds"] for s in samples]))
     inst = torch.from_numpy(np.stack([s["cloud_labels"] for s in samples])).long()
     net = build_model(cfg)
-    opt = torch.optim.Adam(net.parameters(), lr=lr)
-    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=lr, total_steps=max(1, iters))
     before = seg_figures(net, pts, inst)
-    curve = []
     t0 = time.time()
-    net.train()
-    for i in range(iters):
-        loss, terms = seg_loss(net(pts), {"instance": inst}, pts)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        sched.step()
-        if (i + 1) % log_every == 0 or i + 1 == iters:
-            rec = {"iter": i + 1, **{k: round(float(v), 4) for k, v in terms.items()}}
-            curve.append(rec)
-            print(json.dumps(rec), flush=True)
+    curve = _fit(net, lambda: seg_loss(net(pts), {"instance": inst}, pts), iters, lr, log_every)
     recalibrate_batchnorm(net, pts, None)
     after = seg_figures(net, pts, inst)
     return {"model": "seg", "preset": preset, "frames": frames, "iters": iters, "lr": lr,
