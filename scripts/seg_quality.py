@@ -8,7 +8,9 @@ augmentation on test splits): foreground precision / recall (means over frames),
 centre votes (|point + predicted offset - its instance's centroid| over the object points, metres:
 median and 90th percentile, the offset target of ``losses.seg_loss``), and, for several caps of the
 mean shift (seeds, votes), the instance recall at IoU >= 0.5 / 0.75 and the mean best IoU over the
-ground-truth objects with at least 30 points, with the clustering's milliseconds per frame.
+ground-truth objects with at least 30 points, with the clustering's milliseconds per frame. Row
+``perfect_votes``: the same clustering (default caps) of the ground-truth object points voting
+exactly for their centroids, the ceiling that the mean shift's parameters leave.
 Prints and writes the figures as JSON.
 """
 
@@ -62,6 +64,7 @@ def main(argv=None) -> int:
     seg, _ = _load(a.weights, "seg")
     cfg = seg.config
     ious = {k: [] for k in CAPS}
+    perfect = []
     ms = {k: 0.0 for k in CAPS}
     fg_p, fg_r, errs = [], [], []
     for i in range(len(ds)):
@@ -79,6 +82,12 @@ def main(argv=None) -> int:
             m = gt == k
             centre[m] = pts[m].mean(0)
         errs.append(np.linalg.norm(pts[obj] + off[obj] - centre[obj], axis=1))
+        lab = segnet.mean_shift_cluster(torch.from_numpy(centre[obj].astype(np.float32)), sigma=cfg.ms_sigma_m,
+                                        iters=cfg.ms_iters, merge_radius=cfg.ms_merge_radius_m,
+                                        min_points=cfg.ms_min_points).numpy()
+        full = np.full(len(gt), -1)
+        full[obj] = lab
+        perfect += best_ious(gt, full)
         votes = torch.from_numpy((pts + off)[fg].astype(np.float32))
         for name, caps in CAPS.items():
             t = time.perf_counter()
@@ -98,6 +107,9 @@ def main(argv=None) -> int:
         res["clustering"][name] = {"objects": len(x), "recall50": float((x >= 0.5).mean()),
                                    "recall75": float((x >= 0.75).mean()), "mean_iou": float(x.mean()),
                                    f"ms_per_frame_{a.threads}thread": 1000 * ms[name] / max(1, len(ds))}
+    x = np.array(perfect)
+    res["perfect_votes"] = {"objects": len(x), "recall50": float((x >= 0.5).mean()),
+                            "recall75": float((x >= 0.75).mean()), "mean_iou": float(x.mean())}
     text = json.dumps(res, indent=1)
     print(text)
     if a.out:
