@@ -369,8 +369,7 @@ class LearnedDetector:
         group = np.cumsum(group_start) - 1                     # seed group of each sorted row
         rank = np.arange(len(order)) - np.flatnonzero(group_start)[group]
         n_groups = int(group[-1]) + 1 if len(order) else 0
-        chosen = np.full(n_groups, -1, dtype=np.int64)         # row index into ``out`` per group
-        out = g.copy()
+        chosen = np.full(n_groups, -1, dtype=np.int64)         # row index into ``g`` per group
         fitter = detector = None
         if self.fit_width and len(g):
             from sbgrasp.nn.collision import JawFit
@@ -401,11 +400,11 @@ class LearnedDetector:
                     ok[np.flatnonzero(ok)] = ~collide & ~empty
                 cd_ok += int(ok.sum())
             checked += len(rows)
-            out[rows[ok]] = batch[ok]
+            g[rows[ok]] = batch[ok]  # (rows of later rounds are other rows: in place is safe)
             chosen[grp[ok]] = rows[ok]
         if detector is not None:
             counts.update(checked=checked, table_ok=table_ok, cd_ok=cd_ok)
-        return out[chosen[chosen >= 0]], t_fit
+        return g[chosen[chosen >= 0]], t_fit
 
 
 def _factory(variant: str, strategy: str):

@@ -169,8 +169,8 @@ class PointEncoder(nn.Module):
         SA1 when it serves: the seg net's SA1 is a prefix of the grasp net's)."""
         if points.dim() != 3 or points.shape[-1] != 3:
             raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
-        g1 = self.sa1.group(points, sa1_grouping)
-        xyz1, f1, i1 = self.sa1(points, None, BallGrouping(*g1, self.sa1.radius, self.sa1.nsample))
+        g1 = BallGrouping(*self.sa1.group(points, sa1_grouping), self.sa1.radius, self.sa1.nsample)
+        xyz1, f1, i1 = self.sa1(points, None, g1)
         if self.pt1 is not None:
             f1 = self.pt1(xyz1, f1)
         xyz2, f2, i2 = self.sa2(xyz1, f1)
@@ -178,7 +178,7 @@ class PointEncoder(nn.Module):
             f2 = self.pt2(xyz2, f2)
         return {
             "sa1_xyz": xyz1, "sa1_features": f1, "sa1_inds": i1,
-            "sa1_grouping": BallGrouping(*g1, self.sa1.radius, self.sa1.nsample),
+            "sa1_grouping": g1,
             "seed_xyz": xyz2, "seed_features": f2, "seed_inds": torch.gather(i1, 1, i2),
         }
 
