@@ -385,16 +385,17 @@ def test_crop_margin_and_foreground_height_set_the_network_input_crop(observatio
         _detector("baseline", tiny_weights, fg_height_m=-0.001)
     seen = []
     real = learned._clouds
+    real_with_thin = learned._clouds_and_thin
 
-    def spy(inp, fg_height_m, margin_m, table_band_m):
-        seen.append((fg_height_m, margin_m))
-        return real(inp, fg_height_m, margin_m, table_band_m)
+    def spy(inp, fg_height_m, margin_m, table_band_m, thin_parts):
+        seen.append((fg_height_m, margin_m, thin_parts))
+        return real_with_thin(inp, fg_height_m, margin_m, table_band_m, thin_parts)
 
-    monkeypatch.setattr(learned, "_clouds", spy)
+    monkeypatch.setattr(learned, "_clouds_and_thin", spy)
     inp = _inp(observation)
     _detector("baseline", tiny_weights).inner.detect(inp)
-    _detector("baseline", tiny_weights, crop_margin_m=0.1, fg_height_m=0.03).inner.detect(inp)
-    assert seen == [(learned.FG_HEIGHT_M, learned.MARGIN_M), (0.03, 0.1)]
+    _detector("baseline", tiny_weights, crop_margin_m=0.1, fg_height_m=0.03, thin_parts=False).inner.detect(inp)
+    assert seen == [(learned.FG_HEIGHT_M, learned.MARGIN_M, True), (0.03, 0.1, False)]
     above_all, _ = real(inp, 0.19, learned.MARGIN_M, learned.TABLE_BAND_M)
     default, _ = real(inp, learned.FG_HEIGHT_M, learned.MARGIN_M, learned.TABLE_BAND_M)
     assert len(above_all) > len(default)  # no foreground: the crop falls back to the whole workspace
@@ -447,6 +448,7 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
 
     s = _detector("full+obs", tiny_weights).inner.settings()
     assert s["fit_width"] == "center" and s["upright_power"] == UPRIGHT_POWER and s["fit_clearance_m"] == FIT_CLEARANCE_M
+    assert s["thin_parts"] is True
     assert len(s["weights"]["sha256"]) == 16 and s["seg_weights"]["sha256"] != s["weights"]["sha256"]
     import json
 

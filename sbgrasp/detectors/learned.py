@@ -24,8 +24,18 @@ in the jaws' reach, ``True`` opening only, ``False`` the network's), ``fit_clear
 fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.01),
 ``collision_config`` (a :class:`sbgrasp.nn.collision.CollisionConfig` or a dict of its fields),
 ``cluster_max_seeds`` / ``cluster_max_votes`` (OBS: the mean shift's seed and vote caps; default
-``CLUSTER_MAX_SEEDS`` = 256, or the seg net's ``ms_max_seeds`` if lower, / ``CLUSTER_MAX_VOTES`` = 2048).
+``CLUSTER_MAX_SEEDS`` = 256, or the seg net's ``ms_max_seeds`` if lower, / ``CLUSTER_MAX_VOTES`` = 2048),
+``thin_parts`` (default True: parts lower than the table noise lets single points show, below).
 ``settings()`` returns them all, as the trial runner records them.
+
+**Thin parts** (``thin_parts``; a 3 mm key lying flat): the d435 noise on the table is 1.3 mm,
+so most of the key's top lies inside the table band and below the foreground height; the key
+was invisible to the crop, the CD and the fit. :func:`thin_part_mask` finds such parts by the
+mean height of 6 mm table cells (table cells average 0 +- 0.3 mm); their points join the
+foreground and the CD cloud. A candidate whose grasp point is on a thin part is made from
+straight above, closing the narrowest way across the part (:func:`thin_part_grasps`), and the
+table test lifts it (fingertips ``TABLE_CLEARANCE_M`` above the table, depth ``MIN_DEPTH_M``)
+where it would otherwise drop it.
 
 Preprocessing (matches the training samples of :class:`sbgrasp.data.GraspDataset`): the
 depth cloud in the camera frame; the points inside the workspace box that lie more than
@@ -36,6 +46,7 @@ it included), sampled to the preset's N points (with replacement if fewer).
 Grasps: per kept seed (top view = argmax of view score x ``upright ** upright_power``) one
 candidate per depth bin (``nn.decode``); then
 
+-. **thin parts**: a candidate on a thin part comes from straight above, across the part (above);
 0. the **jaw fit** (``fit_width``): opening = span of the points in the jaws' reach + 2 x
    ``fit_clearance_m``, grasp point moved to the middle of the span (``"center"``);
 1. the **table test**: a candidate whose fingers or palm (the box gripper of the labels,
@@ -43,7 +54,8 @@ candidate per depth bin (``nn.decode``); then
    (world frame; the box test of the labels' scene collisions) gets a shorter depth, so that
    its lowest point ends ``TABLE_CLEARANCE_M`` above it, when at least ``MIN_DEPTH_M``
    of fingertip then still reaches past the grasp point (thin parts lying flat: the jaws
-   close on what stands above the fingertips); otherwise it is dropped;
+   close on what stands above the fingertips); otherwise it is dropped, unless it is on a thin
+   part: then it keeps ``MIN_DEPTH_M`` and its point moves back along the approach (the lift);
 2. the **model-free CD** on the *uncut* workspace cloud (every point in the workspace box,
    so neighbours and fingers beyond the input crop are seen) without the table points
    (those within ``table_band_m`` of the plane, which step 1 handles exactly: noisy table
@@ -76,6 +88,13 @@ FIT_CLEARANCE_M = 0.01      # fit_width: per side, past the visible points (the 
 CLUSTER_MAX_SEEDS = 256     # OBS mean shift: at most this many seeds (strided votes) ...
 CLUSTER_MAX_VOTES = 2048    # ... shifted over at most this many (strided) votes
 MIN_DEPTH_M = 0.004         # a depth-shortened grasp keeps at least this much fingertip past its point
+THIN_CELL_M = 0.006         # thin parts: table cells this wide (x and y, metres) ...
+THIN_HEIGHT_M = 0.002       # ... whose points stand this high above the table on average (d435 noise: table
+THIN_MIN_POINTS = 5         #     cells of >= 5 points average 0 +- 0.3 mm, a 3 mm key's top 2.5-3.6 mm) ...
+                            # ... and that hold no point above fg_height_m (not the foot of a taller object)
+THIN_NEAR_M = 0.003         # a grasp point this close to a thin part's point is a grasp on the thin part
+THIN_ANGLES = 12            # thin-part grasps: in-plane angles tried over pi
+THIN_ANGLE_TOL_M = 0.002    # ... spans this close to the narrowest count as equal (the candidate's angle wins)
 
 _MODEL_CACHE: dict = {}
 
@@ -99,14 +118,41 @@ def _load(path, variant: str):
     return _MODEL_CACHE[key]
 
 
-def _workspace_masks(inp: DetectorInput, cam: np.ndarray, fg_height_m: float, margin_m: float):
-    """World-frame cloud, in-workspace mask and the network-input (cut) mask of a camera cloud."""
+def thin_part_mask(world: np.ndarray, in_ws: np.ndarray, table_z: float, fg_height_m: float,
+                   cell_m: float = THIN_CELL_M, height_m: float = THIN_HEIGHT_M,
+                   min_points: int = THIN_MIN_POINTS) -> np.ndarray:
+    """(N,) bool: the points of parts lower than ``fg_height_m`` (a key lying flat), found where
+    single points cannot tell them from the noisy table: world-frame xy cells of ``cell_m`` whose
+    in-workspace points (>= ``min_points`` of them) average more than ``height_m`` above the table
+    plane ``z = table_z`` and none of which is above ``fg_height_m`` (the foot of a taller object
+    is not a thin part). Every point of such a cell is marked, in the world frame (metres)."""
+    out = np.zeros(len(world), dtype=bool)
+    idx = np.flatnonzero(in_ws)
+    if len(idx) == 0:
+        return out
+    xy = np.floor((world[idx, :2] - world[idx, :2].min(axis=0)) / cell_m).astype(np.int64)
+    _, inv, count = np.unique(xy[:, 0] * (int(xy[:, 1].max()) + 1) + xy[:, 1], return_inverse=True,
+                              return_counts=True)
+    inv = inv.reshape(-1)
+    h = world[idx, 2] - table_z
+    mean = np.bincount(inv, weights=h, minlength=len(count)) / count
+    tall = np.bincount(inv, weights=(h > fg_height_m).astype(np.float64), minlength=len(count)) > 0
+    thin = (mean > height_m) & (count >= min_points) & ~tall
+    out[idx[thin[inv]]] = True
+    return out
+
+
+def _workspace_masks(inp: DetectorInput, cam: np.ndarray, fg_height_m: float, margin_m: float,
+                     thin_parts: bool = True):
+    """World-frame cloud, in-workspace mask, the network-input (cut) mask of a camera cloud and
+    the thin-part mask (:func:`thin_part_mask`; all False without ``thin_parts``)."""
     T = np.asarray(inp.T_world_cam, dtype=np.float64)
     world = cam @ T[:3, :3].T + T[:3, 3]
     lo = np.asarray(inp.workspace_min_m, dtype=np.float64)
     hi = np.asarray(inp.workspace_max_m, dtype=np.float64)
     in_ws = np.all((world[:, :2] >= lo[:2]) & (world[:, :2] <= hi[:2]), axis=1) & (world[:, 2] <= hi[2])
-    fg = in_ws & (world[:, 2] > lo[2] + fg_height_m)
+    thin = thin_part_mask(world, in_ws, float(lo[2]), fg_height_m) if thin_parts else np.zeros(len(world), bool)
+    fg = in_ws & ((world[:, 2] > lo[2] + fg_height_m) | thin)
     if fg.any():
         blo = world[fg].min(axis=0) - margin_m
         bhi = world[fg].max(axis=0) + margin_m
@@ -114,18 +160,26 @@ def _workspace_masks(inp: DetectorInput, cam: np.ndarray, fg_height_m: float, ma
         keep = np.all((world >= blo) & (world <= bhi), axis=1) & in_ws  # never past the workspace box
     else:
         keep = in_ws & (world[:, 2] >= lo[2] - margin_m)
-    return world, in_ws & (world[:, 2] >= lo[2] - margin_m), keep
+    return world, in_ws & (world[:, 2] >= lo[2] - margin_m), keep, thin
 
 
-def _clouds(inp: DetectorInput, fg_height_m: float, margin_m: float, table_band_m: float):
+def _clouds(inp: DetectorInput, fg_height_m: float, margin_m: float, table_band_m: float,
+            thin_parts: bool = True):
     """One pass over the depth image: ``(cut (n, 3), collision (m, 3))`` camera-frame clouds, the
-    network-input crop and the whole workspace box less the table band (see the module doc)."""
+    network-input crop and the whole workspace box less the table band, thin parts kept (see the
+    module doc)."""
+    return _clouds_and_thin(inp, fg_height_m, margin_m, table_band_m, thin_parts)[:2]
+
+
+def _clouds_and_thin(inp: DetectorInput, fg_height_m: float, margin_m: float, table_band_m: float,
+                     thin_parts: bool = True):
+    """:func:`_clouds` and the thin parts' points (camera frame, (k, 3))."""
     cam = inp.point_cloud("camera")
     if len(cam) == 0:
-        return cam.reshape(0, 3), cam.reshape(0, 3)
-    world, in_ws, keep = _workspace_masks(inp, cam, fg_height_m, margin_m)
+        return cam.reshape(0, 3), cam.reshape(0, 3), cam.reshape(0, 3)
+    world, in_ws, keep, thin = _workspace_masks(inp, cam, fg_height_m, margin_m, thin_parts)
     above = world[:, 2] > float(inp.workspace_min_m[2]) + table_band_m
-    return cam[keep], cam[in_ws & above]
+    return cam[keep], cam[in_ws & (above | thin)], cam[thin]
 
 
 def _sample(scene: np.ndarray, num_points: int, rng: np.random.Generator) -> np.ndarray:
@@ -135,16 +189,17 @@ def _sample(scene: np.ndarray, num_points: int, rng: np.random.Generator) -> np.
 
 
 def preprocess(inp: DetectorInput, num_points: int, rng: np.random.Generator, fg_height_m: float = FG_HEIGHT_M,
-               margin_m: float = MARGIN_M) -> tuple[np.ndarray, np.ndarray]:
+               margin_m: float = MARGIN_M, thin_parts: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """``(sampled (num_points, 3), cut (n, 3))`` camera-frame clouds of an observation: the
     network input and the cloud it was drawn from (see the module doc)."""
-    scene, _ = _clouds(inp, fg_height_m, margin_m, TABLE_BAND_M)
+    scene, _ = _clouds(inp, fg_height_m, margin_m, TABLE_BAND_M, thin_parts)
     return _sample(scene, num_points, rng), scene
 
 
-def collision_cloud(inp: DetectorInput, table_band_m: float = TABLE_BAND_M) -> np.ndarray:
-    """Camera-frame points of the whole workspace box, less the table band (for the model-free CD)."""
-    return _clouds(inp, FG_HEIGHT_M, MARGIN_M, table_band_m)[1]
+def collision_cloud(inp: DetectorInput, table_band_m: float = TABLE_BAND_M, thin_parts: bool = True) -> np.ndarray:
+    """Camera-frame points of the whole workspace box, less the table band but with the thin
+    parts' points (for the model-free CD)."""
+    return _clouds(inp, FG_HEIGHT_M, MARGIN_M, table_band_m, thin_parts)[1]
 
 
 def _world_grasps(grasps: np.ndarray, inp: DetectorInput):
@@ -167,7 +222,7 @@ def table_collisions(grasps: np.ndarray, inp: DetectorInput) -> np.ndarray:
 
 
 def fit_above_table(grasps: np.ndarray, inp: DetectorInput, clearance_m: float = TABLE_CLEARANCE_M,
-                    min_depth_m: float = MIN_DEPTH_M) -> tuple[np.ndarray, np.ndarray]:
+                    min_depth_m: float = MIN_DEPTH_M, lift=False) -> tuple[np.ndarray, np.ndarray]:
     """Shorten the depth of grasps whose gripper reaches below the table so that its lowest point
     ends ``clearance_m`` above it (the jaws then close on the part of a thin object that stands
     above the fingertips, as the antipodal sampler's continuous depth does).
@@ -175,9 +230,12 @@ def fit_above_table(grasps: np.ndarray, inp: DetectorInput, clearance_m: float =
     Returns ``(grasps with adjusted depth (n, 17), ok (n,))``: ``ok`` is False where that would
     leave less than ``min_depth_m`` of fingertip past the grasp point, or where the approach does
     not point downwards (no shift along it raises the gripper). Grasps clear of the table keep
-    their depth."""
+    their depth. With ``lift`` (bool, or (n,) bool: which grasps) a grasp whose point lies too low for ``min_depth_m`` (on a part
+    thinner than ``clearance_m + min_depth_m``) keeps ``min_depth_m`` and its point moves back
+    along the approach instead: the same hand, fingertips ``clearance_m`` above the table,
+    closing on what stands above them; whether anything does is the CD's empty test."""
     from sbgrasp.geometry.collision import plane_clearance
-    from sbgrasp.grasp import DEPTH, WIDTH
+    from sbgrasp.grasp import DEPTH, ROT, TRANS, WIDTH
 
     g, R, t = _world_grasps(grasps, inp)
     g = g.copy()
@@ -193,7 +251,67 @@ def fit_above_table(grasps: np.ndarray, inp: DetectorInput, clearance_m: float =
     new_depth = g[:, DEPTH] - shift
     fix = low & np.isfinite(shift) & (new_depth >= min_depth_m)
     g[fix, DEPTH] = new_depth[fix]
+    if np.any(lift):
+        raise_ = low & np.isfinite(shift) & (new_depth < min_depth_m) & np.broadcast_to(lift, low.shape)
+        back = min_depth_m - new_depth[raise_]                 # metres along -approach
+        approach_cam = g[raise_][:, ROT].reshape(-1, 3, 3)[:, :, 0]
+        g[raise_, TRANS.start:TRANS.stop] -= approach_cam * back[:, None]
+        g[raise_, DEPTH] = min_depth_m
+        fix |= raise_
     return g, ok | fix
+
+
+def on_thin_part(grasps: np.ndarray, thin_cloud: np.ndarray, near_m: float = THIN_NEAR_M) -> np.ndarray:
+    """(n,) bool: the grasp point lies within ``near_m`` of a thin part's point (same frame)."""
+    from scipy.spatial import cKDTree
+
+    from sbgrasp.grasp import TRANS
+
+    g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17)
+    if len(g) == 0 or len(thin_cloud) == 0:
+        return np.zeros(len(g), dtype=bool)
+    dist, _ = cKDTree(np.asarray(thin_cloud, dtype=np.float64)).query(g[:, TRANS], distance_upper_bound=near_m)
+    return np.isfinite(dist)
+
+
+def thin_part_grasps(grasps: np.ndarray, inp: DetectorInput, fitter, num_angles: int = THIN_ANGLES,
+                     clearance_m: float = FIT_CLEARANCE_M, tol_m: float = THIN_ANGLE_TOL_M) -> np.ndarray:
+    """Camera-frame grasps (n, 17) on thin parts, made from straight above: the approach becomes the
+    world's -z, the closing axis the candidate's made horizontal and then turned about the vertical
+    to the in-plane angle (of ``num_angles`` over pi) whose points in reach (``fitter``, a
+    :class:`sbgrasp.nn.collision.JawFit`, at the full opening) span least: the narrowest way
+    across the part, as the antipodal sampler's slab search finds it (spans within ``tol_m`` of
+    the least: the angle nearest the candidate's). The opening becomes that span + 2 x
+    ``clearance_m`` (capped); grasp point, depth and score are the candidate's."""
+    from sbgrasp.grasp import MAX_WIDTH_M, ROT, WIDTH
+
+    g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
+    n = len(g)
+    if n == 0:
+        return g
+    Tr = np.asarray(inp.T_world_cam, dtype=np.float64)[:3, :3]
+    Rw = Tr[None] @ g[:, ROT].reshape(n, 3, 3)
+    a = np.array([0.0, 0.0, -1.0])
+    y = Rw[:, :, 1].copy()
+    flat = np.hypot(y[:, 0], y[:, 1]) < 1e-6           # closing axis vertical: use the gripper z instead
+    y[flat] = Rw[flat, :, 2]
+    y[:, 2] = 0.0
+    y /= np.linalg.norm(y, axis=1, keepdims=True)
+    z = np.cross(a, y)
+    theta = np.arange(num_angles) * np.pi / num_angles
+    yk = np.cos(theta)[None, :, None] * y[:, None] + np.sin(theta)[None, :, None] * z[:, None]  # (n, K, 3)
+    Rk = np.stack([np.broadcast_to(a, yk.shape), yk, np.cross(a, yk)], axis=3)              # columns x y z
+    Rk_cam = Tr.T[None, None] @ Rk                                                          # (n, K, 3, 3)
+    copies = np.repeat(g, num_angles, axis=0)
+    copies[:, ROT] = Rk_cam.reshape(-1, 9)
+    copies[:, WIDTH] = MAX_WIDTH_M
+    span = fitter.fit(copies, clearance_m=clearance_m, center=True)[:, WIDTH].reshape(n, num_angles)
+    near = span <= span.min(axis=1, keepdims=True) + tol_m
+    turn = np.minimum(np.arange(num_angles), num_angles - np.arange(num_angles))            # steps from the candidate's
+    k = np.argmin(np.where(near, turn[None], num_angles), axis=1)
+    g[:, ROT] = Rk_cam[np.arange(n), k].reshape(n, 9)
+    g[:, WIDTH] = span[np.arange(n), k]
+    return g
 
 
 class LearnedDetector:
@@ -207,7 +325,7 @@ class LearnedDetector:
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
                  fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
                  fit_clearance_m: float = FIT_CLEARANCE_M, cluster_max_seeds: int | None = None,
-                 cluster_max_votes: int = CLUSTER_MAX_VOTES):
+                 cluster_max_votes: int = CLUSTER_MAX_VOTES, thin_parts: bool = True):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -255,6 +373,7 @@ class LearnedDetector:
         self.crop_margin_m = float(crop_margin_m)
         if not 0.0 <= self.crop_margin_m <= 0.5:
             raise ValueError(f"crop_margin_m must be in [0, 0.5] m, got {crop_margin_m!r}")
+        self.thin_parts = bool(thin_parts)
         self.fg_height_m = float(fg_height_m)
         if not 0.0 <= self.fg_height_m <= 0.2:
             raise ValueError(f"fg_height_m must be in [0, 0.2] m, got {fg_height_m!r}")
@@ -287,7 +406,7 @@ class LearnedDetector:
         out = {"variant": self.variant, "strategy": self.strategy, "collision_detection": self.collision_detection,
                "collision_config": asdict(self.collision_config or CollisionConfig()), "min_seeds": self.min_seeds,
                "all_seeds": self.all_seeds, "read": self.decode.get("read"), "crop_margin_m": self.crop_margin_m,
-               "fg_height_m": self.fg_height_m, "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
+               "fg_height_m": self.fg_height_m, "thin_parts": self.thin_parts, "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
                "upright_power": self.upright_power, "seed": self.seed, "weights": weights(self.weights_file)}
         if self.seg_model is not None:
             out["seg_weights"] = weights(self.seg_weights_file)
@@ -313,7 +432,8 @@ class LearnedDetector:
 
         t0 = time.perf_counter()
         rng = np.random.default_rng([self.seed, max(0, int(inp.trial)), max(0, int(inp.attempt))])
-        scene, cd_cloud = _clouds(inp, self.fg_height_m, self.crop_margin_m, TABLE_BAND_M)  # one pass over the depth image
+        scene, cd_cloud, thin_cloud = _clouds_and_thin(inp, self.fg_height_m, self.crop_margin_m,  # one pass
+                                                       TABLE_BAND_M, self.thin_parts)
         pts = _sample(scene, self.config.num_points, rng)
         t1 = time.perf_counter()
         if len(pts) == 0:
@@ -337,7 +457,7 @@ class LearnedDetector:
         self.last_strategy_used = int(pred["strategy_used"][0])
         counts = {"seeds": int(len(np.unique(seeds))), "candidates": int(len(grasps))}
         t3 = time.perf_counter()
-        grasps, fit_s = self._best_valid_per_seed(grasps, seeds, inp, cd_cloud, counts)
+        grasps, fit_s = self._best_valid_per_seed(grasps, seeds, inp, cd_cloud, counts, thin_cloud)
         counts["grasps"] = int(len(grasps))
         t4 = time.perf_counter()
         # decode = candidates + jaw fits, cd = table test + CD + ranking
@@ -347,7 +467,8 @@ class LearnedDetector:
         return sort_by_score(np.asarray(grasps, dtype=np.float64).reshape(-1, 17))
 
     def _best_valid_per_seed(self, grasps: np.ndarray, seeds: np.ndarray, inp: DetectorInput,
-                             cd_cloud: np.ndarray, counts: dict) -> tuple[np.ndarray, float]:
+                             cd_cloud: np.ndarray, counts: dict,
+                             thin_cloud: np.ndarray | None = None) -> tuple[np.ndarray, float]:
         """Per seed, the best-ranked candidate that survives the jaw fit, the table test and the CD
         (steps 0-3 of the module docstring), scored ``score x upright ** upright_power``; rows in
         seed order. Candidates are checked lazily, in rounds: each seed's best candidate first,
@@ -360,9 +481,12 @@ class LearnedDetector:
 
         g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
         seeds = np.asarray(seeds).reshape(-1)
+        # grasps on thin parts are made from straight above (upright 1), in the lazy rounds below
+        thin = on_thin_part(g, thin_cloud) if self.thin_parts and thin_cloud is not None \
+            else np.zeros(len(g), dtype=bool)
         if self.upright_power > 0 and len(g):
             _, R, _ = _world_grasps(g, inp)
-            g[:, SCORE] *= np.clip(-R[:, 2, 0], 0.0, 1.0) ** self.upright_power
+            g[~thin, SCORE] *= np.clip(-R[~thin, 2, 0], 0.0, 1.0) ** self.upright_power
         order = np.lexsort((-g[:, SCORE], seeds))  # by seed, best first, ties by index
         group_start = np.ones(len(order), dtype=bool)
         group_start[1:] = seeds[order][1:] != seeds[order][:-1]
@@ -371,7 +495,7 @@ class LearnedDetector:
         n_groups = int(group[-1]) + 1 if len(order) else 0
         chosen = np.full(n_groups, -1, dtype=np.int64)         # row index into ``g`` per group
         fitter = detector = None
-        if self.fit_width and len(g):
+        if (self.fit_width or thin.any()) and len(g):
             from sbgrasp.nn.collision import JawFit
 
             fitter = JawFit(cd_cloud)
@@ -379,7 +503,7 @@ class LearnedDetector:
             from sbgrasp.nn.collision import ModelFreeCollisionDetector
 
             detector = ModelFreeCollisionDetector(cd_cloud, self.collision_config)
-        checked = table_ok = cd_ok = 0
+        checked = table_ok = cd_ok = checked_thin = 0
         t_fit = 0.0
         for r in range(int(rank.max()) + 1 if len(order) else 0):
             pick = (rank == r) & (chosen[group] < 0)
@@ -388,12 +512,16 @@ class LearnedDetector:
             rows, grp = order[pick], group[pick]
             batch = g[rows]
             t = time.perf_counter()
-            if fitter is not None:
+            on_thin = thin[rows]
+            if on_thin.any():
+                batch[on_thin] = thin_part_grasps(batch[on_thin], inp, fitter, clearance_m=self.fit_clearance_m)
+                checked_thin += int(on_thin.sum())
+            if fitter is not None and self.fit_width:
                 batch = fitter.fit(batch, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
             t_fit += time.perf_counter() - t
             ok = np.ones(len(rows), dtype=bool)
             if detector is not None:
-                batch, ok = fit_above_table(batch, inp)
+                batch, ok = fit_above_table(batch, inp, lift=on_thin)
                 table_ok += int(ok.sum())
                 if ok.any():
                     collide, empty = detector.detect(batch[ok])
@@ -403,7 +531,7 @@ class LearnedDetector:
             g[rows[ok]] = batch[ok]  # (rows of later rounds are other rows: in place is safe)
             chosen[grp[ok]] = rows[ok]
         if detector is not None:
-            counts.update(checked=checked, table_ok=table_ok, cd_ok=cd_ok)
+            counts.update(checked=checked, thin=checked_thin, table_ok=table_ok, cd_ok=cd_ok)
         return g[chosen[chosen >= 0]], t_fit
 
 
