@@ -457,7 +457,7 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
     from sbgrasp.evaluation.predict import load_for_evaluation
 
     ev = load_for_evaluation("baseline", weights=tiny_weights["baseline"]).inner
-    assert ev.fit_width is False and ev.upright_power == 0.0 and ev.all_seeds
+    assert ev.fit_width is False and ev.upright_power == 0.0 and ev.all_seeds and ev.thin_parts is False
 
 
 def test_obs_cluster_caps_reach_the_mean_shift_and_are_recorded(observation, tiny_weights, monkeypatch):

@@ -176,3 +176,23 @@ def test_shipped_baseline_grasps_a_flat_key_from_above_only_with_thin_parts(flat
     centre = np.asarray(key.T_world_obj)[:3, 3]
     assert np.all(np.linalg.norm(t[:, :2] - centre[:2], axis=1) < 0.035)   # on the key (60 x 25 mm)
     assert np.all(top[:, 1] < 0.07)                                           # across it, not along
+
+
+def test_thin_parts_place_the_crop_only_where_nothing_taller_stands():
+    from sbgrasp.detectors.learned import FG_HEIGHT_M, MARGIN_M, _workspace_masks
+
+    T = _camera()
+    inp = _inp(T)
+    for box in (False, True):
+        pts, on_key, _ = _scene(np.random.default_rng(3), box=box)
+        cam = (pts - T[:3, 3]) @ T[:3, :3]
+        world, in_ws, keep, thin = _workspace_masks(inp, cam, FG_HEIGHT_M, MARGIN_M, thin_parts=True)
+        _, _, keep_plain, thin_plain = _workspace_masks(inp, cam, FG_HEIGHT_M, MARGIN_M, thin_parts=False)
+        assert thin[on_key].mean() > 0.6 and not thin_plain.any()
+        if box:   # the box is the foreground: the crop is the one without thin parts, to the point
+            np.testing.assert_array_equal(keep, keep_plain)
+        else:     # the key alone: the crop is the key's box + margin, not the whole workspace
+            assert keep_plain.sum() > 0.9 * in_ws.sum()
+            kxy = world[on_key, :2]
+            inside = np.all((world[:, :2] >= kxy.min(0) - MARGIN_M - 0.01) & (world[:, :2] <= kxy.max(0) + MARGIN_M + 0.01), axis=1)
+            assert keep.sum() < 0.1 * in_ws.sum() and np.all(inside[keep]) and keep[on_key].mean() > 0.95

@@ -31,8 +31,10 @@ fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.0
 **Thin parts** (``thin_parts``; a 3 mm key lying flat): the d435 noise on the table is 1.3 mm,
 so most of the key's top lies inside the table band and below the foreground height; the key
 was invisible to the crop, the CD and the fit. :func:`thin_part_mask` finds such parts by the
-mean height of 6 mm table cells (table cells average 0 +- 0.3 mm); their points join the
-foreground and the CD cloud. A candidate whose grasp point is on a thin part is made from
+mean height of 6 mm table cells (table cells average 0 +- 0.3 mm); their points join the CD
+cloud, and place the network's crop where nothing taller is on the table (a part alone; where
+the crop moved by a few millimetres for a thin rim in clutter, it drew other random input points,
+which changed the grasps of whole scenes for no reason). A candidate whose grasp point is on a thin part is made from
 straight above, closing the narrowest way across the part (:func:`thin_part_grasps`), and the
 table test lifts it (fingertips ``TABLE_CLEARANCE_M`` above the table, depth ``MIN_DEPTH_M``)
 where it would otherwise drop it.
@@ -152,7 +154,9 @@ def _workspace_masks(inp: DetectorInput, cam: np.ndarray, fg_height_m: float, ma
     hi = np.asarray(inp.workspace_max_m, dtype=np.float64)
     in_ws = np.all((world[:, :2] >= lo[:2]) & (world[:, :2] <= hi[:2]), axis=1) & (world[:, 2] <= hi[2])
     thin = thin_part_mask(world, in_ws, float(lo[2]), fg_height_m) if thin_parts else np.zeros(len(world), bool)
-    fg = in_ws & ((world[:, 2] > lo[2] + fg_height_m) | thin)
+    fg = in_ws & (world[:, 2] > lo[2] + fg_height_m)
+    if not fg.any():  # thin parts place the crop only where nothing taller does: any change of the
+        fg = thin     # crop redraws the network's random input points, in every scene it touched
     if fg.any():
         blo = world[fg].min(axis=0) - margin_m
         bhi = world[fg].max(axis=0) + margin_m
