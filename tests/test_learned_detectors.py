@@ -449,6 +449,8 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
     s = _detector("full+obs", tiny_weights).inner.settings()
     assert s["fit_width"] == "center" and s["upright_power"] == UPRIGHT_POWER and s["fit_clearance_m"] == FIT_CLEARANCE_M
     assert s["thin_parts"] is True
+    with pytest.raises(ValueError, match="thin_parts"):
+        _detector("baseline", tiny_weights, thin_parts="no")
     assert len(s["weights"]["sha256"]) == 16 and s["seg_weights"]["sha256"] != s["weights"]["sha256"]
     import json
 

@@ -133,14 +133,15 @@ def thin_part_mask(world: np.ndarray, in_ws: np.ndarray, table_z: float, fg_heig
     if len(idx) == 0:
         return out
     xy = np.floor((world[idx, :2] - world[idx, :2].min(axis=0)) / cell_m).astype(np.int64)
-    _, inv, count = np.unique(xy[:, 0] * (int(xy[:, 1].max()) + 1) + xy[:, 1], return_inverse=True,
-                              return_counts=True)
-    inv = inv.reshape(-1)
+    ny = int(xy[:, 1].max()) + 1
+    cell = xy[:, 0] * ny + xy[:, 1]                  # dense cell index (the workspace box bounds it)
+    n_cells = int(cell.max()) + 1
     h = world[idx, 2] - table_z
-    mean = np.bincount(inv, weights=h, minlength=len(count)) / count
-    tall = np.bincount(inv, weights=(h > fg_height_m).astype(np.float64), minlength=len(count)) > 0
-    thin = (mean > height_m) & (count >= min_points) & ~tall
-    out[idx[thin[inv]]] = True
+    count = np.bincount(cell, minlength=n_cells)
+    total = np.bincount(cell, weights=h, minlength=n_cells)
+    tall = np.bincount(cell[h > fg_height_m], minlength=n_cells) > 0
+    thin = (count >= min_points) & (total > height_m * np.maximum(count, 1)) & ~tall
+    out[idx[thin[cell]]] = True
     return out
 
 
@@ -377,6 +378,8 @@ class LearnedDetector:
         self.crop_margin_m = float(crop_margin_m)
         if not 0.0 <= self.crop_margin_m <= 0.5:
             raise ValueError(f"crop_margin_m must be in [0, 0.5] m, got {crop_margin_m!r}")
+        if not isinstance(thin_parts, (bool, np.bool_)):
+            raise ValueError(f"thin_parts must be true or false, got {thin_parts!r}")
         self.thin_parts = bool(thin_parts)
         self.fg_height_m = float(fg_height_m)
         if not 0.0 <= self.fg_height_m <= 0.2:
