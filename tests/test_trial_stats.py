@@ -11,6 +11,7 @@ from scipy import stats as st
 from sbgrasp.trials.stats import (
     bootstrap_ratio_ci,
     mcnemar_exact,
+    mcnemar_power,
     paired_bootstrap,
     paired_bootstrap_ratio,
     two_proportion_test,
@@ -268,3 +269,33 @@ def test_sign_flip_with_one_nonzero_difference():
     assert sign_flip_p([0.0, 2.0], alternative="greater") == 0.5
     assert sign_flip_p([3.0], alternative="two-sided") == 1.0
     assert sign_flip_p([-1.0, -2.0, -3.0]) == pytest.approx(1 / 8)
+
+
+# ----------------------------------------------------------------------------- McNemar power
+
+
+def test_mcnemar_power_matches_simulation():
+    """The exact power agrees with simulated paired trials run through the same test."""
+    rng = np.random.default_rng(0)
+    n, p_a, p_b, reps = 60, 0.7, 0.85, 3000
+    for coupling in ("independent", "nested"):
+        u = rng.random((reps, n))
+        a = u < p_a if coupling == "nested" else rng.random((reps, n)) < p_a
+        b = u < p_b
+        rejected = [mcnemar_exact(int((ai & ~bi).sum()), int((bi & ~ai).sum())) < 0.05 for ai, bi in zip(a, b)]
+        assert abs(np.mean(rejected) - mcnemar_power(p_a, p_b, n, coupling=coupling)) < 0.03
+
+
+def test_mcnemar_power_level_bounds_and_errors():
+    assert mcnemar_power(0.8, 0.8, 108) <= 0.05          # the exact test keeps its level
+    assert mcnemar_power(0.8, 0.8, 108, coupling="nested") == 0.0
+    powers = [mcnemar_power(0.7, 0.7 + d, 108) for d in (0.05, 0.10, 0.15, 0.20)]
+    assert powers == sorted(powers) and powers[-1] > 0.9
+    assert mcnemar_power(0.9, 0.96, 108, coupling="nested") > mcnemar_power(0.9, 0.96, 108)
+    assert mcnemar_power(0.9, 0.96, 108) == pytest.approx(mcnemar_power(0.96, 0.9, 108))
+    with pytest.raises(ValueError, match="coupling"):
+        mcnemar_power(0.5, 0.6, 10, coupling="paired")
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        mcnemar_power(0.95, 1.05, 10)
+    with pytest.raises(ValueError, match="n must"):
+        mcnemar_power(0.5, 0.6, 0)

@@ -32,6 +32,7 @@ __all__ = [
     "two_proportion_test",
     "mcnemar_one_sided",
     "mcnemar_exact_ci",
+    "mcnemar_power",
     "sign_flip_p",
     "holm_adjust",
 ]
@@ -97,6 +98,42 @@ def mcnemar_exact_ci(b: int, c: int, n: int, confidence: float = 0.95) -> tuple[
     ci = binomtest(c, b + c).proportion_ci(confidence_level=confidence, method="exact")
     scale = (b + c) / n
     return (scale * (2.0 * float(ci.low) - 1.0), scale * (2.0 * float(ci.high) - 1.0))
+
+
+def mcnemar_power(p_a: float, p_b: float, n: int, alpha: float = 0.05,
+                  coupling: str = "independent") -> float:
+    """Probability that the two-sided exact McNemar test (:func:`mcnemar_exact`) rejects at ``alpha``
+    when A and B succeed with probabilities ``p_a`` / ``p_b`` on ``n`` paired trials. Exact: the
+    number of discordant pairs is ``Binomial(n, q)`` and, given it, the pairs that favour B are
+    binomial too. ``coupling`` sets how the two outcomes of a pair go together, which the rates
+    alone do not fix: ``"independent"`` (most discordant pairs, the lower bound of the power for
+    positively correlated detectors) or ``"nested"`` (one detector succeeds wherever the other
+    does: fewest discordant pairs, the upper bound)."""
+    from scipy.stats import binom
+
+    if not (0.0 <= p_a <= 1.0 and 0.0 <= p_b <= 1.0):
+        raise ValueError(f"success probabilities must lie in [0, 1], got {p_a}, {p_b}")
+    if int(n) < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    if coupling == "independent":
+        a_only, b_only = p_a * (1.0 - p_b), p_b * (1.0 - p_a)
+    elif coupling == "nested":
+        a_only, b_only = max(p_a - p_b, 0.0), max(p_b - p_a, 0.0)
+    else:
+        raise ValueError(f"coupling must be 'independent' or 'nested', got {coupling!r}")
+    q = a_only + b_only
+    if q <= 0.0:
+        return 0.0
+    n = int(n)
+    power = 0.0
+    for d in range(1, n + 1):
+        c = np.arange(d + 1)
+        # two-sided exact p of each split: 2 * P(X <= min(c, d - c)), X ~ Binomial(d, 1/2)
+        p = np.minimum(1.0, 2.0 * binom.cdf(np.minimum(c, d - c), d, 0.5))
+        reject = p < alpha
+        if reject.any():
+            power += binom.pmf(d, n, q) * float(binom.pmf(c[reject], d, b_only / q).sum())
+    return float(power)
 
 
 def mcnemar_one_sided(b: int, c: int) -> float:
