@@ -132,17 +132,23 @@ def thin_part_mask(world: np.ndarray, in_ws: np.ndarray, table_z: float, fg_heig
     idx = np.flatnonzero(in_ws)
     if len(idx) == 0:
         return out
-    xy = np.floor((world[idx, :2] - world[idx, :2].min(axis=0)) / cell_m).astype(np.int64)
+    out[idx[_thin_cells(world[idx], table_z, fg_height_m, cell_m, height_m, min_points)]] = True
+    return out
+
+
+def _thin_cells(w: np.ndarray, table_z: float, fg_height_m: float, cell_m: float = THIN_CELL_M,
+                height_m: float = THIN_HEIGHT_M, min_points: int = THIN_MIN_POINTS) -> np.ndarray:
+    """:func:`thin_part_mask` of the in-workspace points ``w`` (world frame, (n, 3)) alone."""
+    xy = np.floor((w[:, :2] - w[:, :2].min(axis=0)) / cell_m).astype(np.int64)
     ny = int(xy[:, 1].max()) + 1
     cell = xy[:, 0] * ny + xy[:, 1]                  # dense cell index (the workspace box bounds it)
     n_cells = int(cell.max()) + 1
-    h = world[idx, 2] - table_z
+    h = w[:, 2] - table_z
     count = np.bincount(cell, minlength=n_cells)
     total = np.bincount(cell, weights=h, minlength=n_cells)
     tall = np.bincount(cell[h > fg_height_m], minlength=n_cells) > 0
     thin = (count >= min_points) & (total > height_m * np.maximum(count, 1)) & ~tall
-    out[idx[thin[cell]]] = True
-    return out
+    return thin[cell]
 
 
 def _workspace_masks(inp: DetectorInput, cam: np.ndarray, fg_height_m: float, margin_m: float,
@@ -153,19 +159,31 @@ def _workspace_masks(inp: DetectorInput, cam: np.ndarray, fg_height_m: float, ma
     world = cam @ T[:3, :3].T + T[:3, 3]
     lo = np.asarray(inp.workspace_min_m, dtype=np.float64)
     hi = np.asarray(inp.workspace_max_m, dtype=np.float64)
-    in_ws = np.all((world[:, :2] >= lo[:2]) & (world[:, :2] <= hi[:2]), axis=1) & (world[:, 2] <= hi[2])
-    thin = thin_part_mask(world, in_ws, float(lo[2]), fg_height_m) if thin_parts else np.zeros(len(world), bool)
-    fg = in_ws & (world[:, 2] > lo[2] + fg_height_m)
+    x, y, z = world.T   # column by column: np.all(..., axis=1) over (N, 2) is 10x slower
+    in_ws = (x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]) & (z <= hi[2])
+    idx = np.flatnonzero(in_ws)   # every mask below lies inside the workspace box: work on its points
+    w = world[idx]
+
+    def full(mask_of_w: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(world), dtype=bool)
+        out[idx[mask_of_w]] = True
+        return out
+
+    thin_w = _thin_cells(w, float(lo[2]), fg_height_m) if thin_parts and len(w) else np.zeros(len(w), bool)
+    fg = w[:, 2] > lo[2] + fg_height_m
     if not fg.any():  # thin parts place the crop only where nothing taller does: any change of the
-        fg = thin     # crop redraws the network's random input points, in every scene it touched
+        fg = thin_w   # crop redraws the network's random input points, in every scene it touched
+    above_floor = w[:, 2] >= lo[2] - margin_m
     if fg.any():
-        blo = world[fg].min(axis=0) - margin_m
-        bhi = world[fg].max(axis=0) + margin_m
+        blo = w[fg].min(axis=0) - margin_m
+        bhi = w[fg].max(axis=0) + margin_m
         blo[2] = min(blo[2], lo[2] - margin_m)
-        keep = np.all((world >= blo) & (world <= bhi), axis=1) & in_ws  # never past the workspace box
+        keep = np.ones(len(w), dtype=bool)              # never past the workspace box
+        for k in range(3):
+            keep &= (w[:, k] >= blo[k]) & (w[:, k] <= bhi[k])
     else:
-        keep = in_ws & (world[:, 2] >= lo[2] - margin_m)
-    return world, in_ws & (world[:, 2] >= lo[2] - margin_m), keep, thin
+        keep = above_floor
+    return world, full(above_floor), full(keep), full(thin_w)
 
 
 def _clouds(inp: DetectorInput, fg_height_m: float, margin_m: float, table_band_m: float,
