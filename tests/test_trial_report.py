@@ -78,6 +78,13 @@ def test_compare_isolated_mcnemar_on_first_attempts(tmp_path):
     assert sr["diff"] == pytest.approx(30 / n_b - 30 / n_a)
     assert r["a"]["sr"] == pytest.approx(30 / n_a) and r["b"]["detector"] == "full"
     assert compare_runs(a, b, quiet=True) == r  # deterministic
+    # what 30 pairs can resolve from A's rate: the brief's "about 25 points"
+    from sbgrasp.trials.stats import mcnemar_power
+
+    res = t["resolvable_80"]
+    assert 0.2 < res["up"] < 0.45 and 0.2 < res["down"] < 0.45
+    assert mcnemar_power(t["a"], t["a"] + res["up"], 30) >= 0.8 > mcnemar_power(t["a"], t["a"] + res["up"] - 0.01, 30)
+    assert "resolvable" in format_comparison(r)
 
 
 def test_compare_warns_on_protocol_and_env_mismatch(tmp_path, capsys):

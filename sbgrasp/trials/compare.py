@@ -24,7 +24,7 @@ import sys
 from sbgrasp.core.numerics import numerics_mismatch
 from sbgrasp.trials.formatting import TEST_LABELS, diff_ci, p_value, pct, short
 from sbgrasp.trials.results import RunData, RunFormatError, json_safe, load_run
-from sbgrasp.trials.stats import mcnemar_exact, mcnemar_exact_ci, paired_bootstrap_ratio
+from sbgrasp.trials.stats import mcnemar_exact, mcnemar_exact_ci, mcnemar_resolvable, paired_bootstrap_ratio
 from sbgrasp.trials.summary import summarize, trial_units
 
 N_BOOT = 10000
@@ -189,6 +189,8 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
                 "a_only_success": b_disc, "b_only_success": c_disc,
                 "both_success": sum(1 for x, y in zip(fa, fb) if x and y),
                 "both_fail": sum(1 for x, y in zip(fa, fb) if not x and not y),
+                # what these n pairs can see: the smallest B - A resolved with 80 % power from A's rate
+                "resolvable_80": mcnemar_resolvable(sum(fa) / len(fa), len(fa)),
             }
         elif kind == "clutter":
             ra = [ua["objects_removed"] for ua, _ in pairs]
@@ -278,6 +280,12 @@ def format_comparison(result: dict) -> str:
         if key == "first_attempt_sr":
             rows2.append(("  discordant", f"A only {t['a_only_success']}", f"B only {t['b_only_success']}",
                           f"both ok {t['both_success']}, both fail {t['both_fail']}", "", ""))
+            res = t.get("resolvable_80")
+            if res:
+                show = " / ".join(f"{sign}{100 * res[k]:.1f}" if res[k] is not None else f"{sign}none"
+                                  for k, sign in (("up", "+"), ("down", "-")))
+                rows2.append(("  resolvable", "", "", f"{show} pp",
+                              "", "80 % power at p < 0.05 from A's rate, independent outcomes"))
     lines.append(table1)
     lines.append("")
     if len(rows2) > 1:

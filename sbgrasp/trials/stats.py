@@ -33,6 +33,7 @@ __all__ = [
     "mcnemar_one_sided",
     "mcnemar_exact_ci",
     "mcnemar_power",
+    "mcnemar_resolvable",
     "sign_flip_p",
     "holm_adjust",
 ]
@@ -125,15 +126,39 @@ def mcnemar_power(p_a: float, p_b: float, n: int, alpha: float = 0.05,
     if q <= 0.0:
         return 0.0
     n = int(n)
-    power = 0.0
-    for d in range(1, n + 1):
-        c = np.arange(d + 1)
-        # two-sided exact p of each split: 2 * P(X <= min(c, d - c)), X ~ Binomial(d, 1/2)
-        p = np.minimum(1.0, 2.0 * binom.cdf(np.minimum(c, d - c), d, 0.5))
-        reject = p < alpha
-        if reject.any():
-            power += binom.pmf(d, n, q) * float(binom.pmf(c[reject], d, b_only / q).sum())
-    return float(power)
+    d = np.arange(1, n + 1)
+    # the two-sided exact test rejects a split (c, d - c) iff min(c, d - c) <= k_d, with k_d the
+    # largest c of 2 * P(X <= c) < alpha, X ~ Binomial(d, 1/2) (-1: no split of d pairs rejects)
+    k = binom.ppf(alpha / 2.0, d, 0.5).astype(np.int64) - 1
+    k = np.where(binom.cdf(k + 1, d, 0.5) < alpha / 2.0, k + 1, k)   # guard ppf's float edge
+    r = b_only / q
+    reject = np.where(k >= 0, binom.cdf(k, d, r) + binom.sf(d - k - 1, d, r), 0.0)
+    return float(np.sum(binom.pmf(d, n, q) * reject))
+
+
+def mcnemar_resolvable(p_a: float, n: int, power: float = 0.8, alpha: float = 0.05,
+                       coupling: str = "independent", tol: float = 0.0025) -> dict:
+    """The smallest differences of success rate that ``n`` paired trials resolve with probability
+    ``power`` (:func:`mcnemar_power`, exact McNemar at ``alpha``) from a reference rate ``p_a``:
+    ``{"up": d or None, "down": d or None}`` for B better / worse by ``d`` (a fraction, to within
+    ``tol``); None where no difference that keeps the rate in [0, 1] reaches ``power``."""
+    if not 0.0 < power < 1.0:
+        raise ValueError(f"power must lie in (0, 1), got {power}")
+    out = {}
+    for name, sign in (("up", 1.0), ("down", -1.0)):
+        room = (1.0 - p_a) if sign > 0 else p_a
+        if room <= 0.0 or mcnemar_power(p_a, p_a + sign * room, n, alpha, coupling) < power:
+            out[name] = None
+            continue
+        lo, hi = 0.0, room             # power(lo) < target <= power(hi); power rises with d
+        while hi - lo > tol:
+            mid = 0.5 * (lo + hi)
+            if mcnemar_power(p_a, p_a + sign * mid, n, alpha, coupling) >= power:
+                hi = mid
+            else:
+                lo = mid
+        out[name] = hi
+    return out
 
 
 def mcnemar_one_sided(b: int, c: int) -> float:
