@@ -63,13 +63,13 @@ def test_thin_part_mask_finds_a_flat_key_under_the_table_noise_but_not_the_table
     # single points cannot tell the key from the table: most of its top lies inside the table band
     assert (pts[on_key, 2] < TABLE_Z + TABLE_BAND_M).mean() > 0.7
     assert (pts[~on_key & ~near_box, 2] > TABLE_Z + 0.002).sum() > 1000
-    thin = thin_part_mask(pts, np.ones(len(pts), dtype=bool), TABLE_Z, FG_HEIGHT_M)
+    thin = thin_part_mask(pts, TABLE_Z, FG_HEIGHT_M)
     assert thin[on_key].mean() > 0.6                   # the key's interior cells (its rim cells are mixed)
     assert thin[~on_key & ~near_box].sum() < 0.002 * (~on_key).sum()  # table: edge cells of the key only
     assert not thin[near_box].any()                    # the box's foot: its cells hold points above 1 cm
     # nothing thin on a bare noisy table
     bare, _, _ = _scene(np.random.default_rng(1), box=False, key_centre=(5.0, 5.0))
-    assert not thin_part_mask(bare, np.ones(len(bare), dtype=bool), TABLE_Z, FG_HEIGHT_M).any()
+    assert not thin_part_mask(bare, TABLE_Z, FG_HEIGHT_M).any()
 
 
 def _row(T, point_world, approach_world, angle=0.0, width=0.06, depth=0.02):

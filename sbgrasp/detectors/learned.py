@@ -120,25 +120,16 @@ def _load(path, variant: str):
     return _MODEL_CACHE[key]
 
 
-def thin_part_mask(world: np.ndarray, in_ws: np.ndarray, table_z: float, fg_height_m: float,
-                   cell_m: float = THIN_CELL_M, height_m: float = THIN_HEIGHT_M,
-                   min_points: int = THIN_MIN_POINTS) -> np.ndarray:
-    """(N,) bool: the points of parts lower than ``fg_height_m`` (a key lying flat), found where
-    single points cannot tell them from the noisy table: world-frame xy cells of ``cell_m`` whose
-    in-workspace points (>= ``min_points`` of them) average more than ``height_m`` above the table
-    plane ``z = table_z`` and none of which is above ``fg_height_m`` (the foot of a taller object
-    is not a thin part). Every point of such a cell is marked, in the world frame (metres)."""
-    out = np.zeros(len(world), dtype=bool)
-    idx = np.flatnonzero(in_ws)
-    if len(idx) == 0:
-        return out
-    out[idx[_thin_cells(world[idx], table_z, fg_height_m, cell_m, height_m, min_points)]] = True
-    return out
-
-
-def _thin_cells(w: np.ndarray, table_z: float, fg_height_m: float, cell_m: float = THIN_CELL_M,
-                height_m: float = THIN_HEIGHT_M, min_points: int = THIN_MIN_POINTS) -> np.ndarray:
-    """:func:`thin_part_mask` of the in-workspace points ``w`` (world frame, (n, 3)) alone."""
+def thin_part_mask(w: np.ndarray, table_z: float, fg_height_m: float, cell_m: float = THIN_CELL_M,
+                   height_m: float = THIN_HEIGHT_M, min_points: int = THIN_MIN_POINTS) -> np.ndarray:
+    """(n,) bool over in-workspace points ``w`` (world frame, metres, (n, 3)): the points of parts
+    lower than ``fg_height_m`` (a key lying flat), found where single points cannot tell them from
+    the noisy table: xy cells of ``cell_m`` whose points (>= ``min_points`` of them) average more
+    than ``height_m`` above the table plane ``z = table_z`` and none of which is above
+    ``fg_height_m`` (the foot of a taller object is not a thin part). Every point of such a cell
+    is marked."""
+    if len(w) == 0:
+        return np.zeros(0, dtype=bool)
     xy = np.floor((w[:, :2] - w[:, :2].min(axis=0)) / cell_m).astype(np.int64)
     ny = int(xy[:, 1].max()) + 1
     cell = xy[:, 0] * ny + xy[:, 1]                  # dense cell index (the workspace box bounds it)
@@ -169,7 +160,7 @@ def _workspace_masks(inp: DetectorInput, cam: np.ndarray, fg_height_m: float, ma
         out[idx[mask_of_w]] = True
         return out
 
-    thin_w = _thin_cells(w, float(lo[2]), fg_height_m) if thin_parts and len(w) else np.zeros(len(w), bool)
+    thin_w = thin_part_mask(w, float(lo[2]), fg_height_m) if thin_parts else np.zeros(len(w), bool)
     fg = w[:, 2] > lo[2] + fg_height_m
     if not fg.any():  # thin parts place the crop only where nothing taller does: any change of the
         fg = thin_w   # crop redraws the network's random input points, in every scene it touched
@@ -253,9 +244,9 @@ def fit_above_table(grasps: np.ndarray, inp: DetectorInput, clearance_m: float =
     Returns ``(grasps with adjusted depth (n, 17), ok (n,))``: ``ok`` is False where that would
     leave less than ``min_depth_m`` of fingertip past the grasp point, or where the approach does
     not point downwards (no shift along it raises the gripper). Grasps clear of the table keep
-    their depth. With ``lift`` (bool, or (n,) bool: which grasps) a grasp whose point lies too low for ``min_depth_m`` (on a part
-    thinner than ``clearance_m + min_depth_m``) keeps ``min_depth_m`` and its point moves back
-    along the approach instead: the same hand, fingertips ``clearance_m`` above the table,
+    their depth. With ``lift`` (bool, or (n,) bool: which grasps) a grasp whose point lies too low
+    for ``min_depth_m`` (on a part thinner than ``clearance_m + min_depth_m``) keeps ``min_depth_m``
+    and its point moves back along the approach instead: the same hand, fingertips ``clearance_m`` above the table,
     closing on what stands above them; whether anything does is the CD's empty test."""
     from sbgrasp.geometry.collision import plane_clearance
     from sbgrasp.grasp import DEPTH, ROT, TRANS, WIDTH
