@@ -62,6 +62,24 @@ def _with_cell_defaults(env: dict) -> dict:
     return {**env, "cell": cell}
 
 
+#: protocol fields that describe a protocol without changing its trials
+PROTOCOL_METADATA = ("description", "split", "chosen")
+
+
+def _protocol_for_pairing(d: dict | None) -> dict:
+    """The recorded protocol with the fields a run made before they existed filled in with their
+    defaults, less :data:`PROTOCOL_METADATA` (a description does not change a trial)."""
+    if not isinstance(d, dict):
+        return d or {}
+    from sbgrasp.trials.protocol import Protocol, ProtocolError
+
+    try:
+        d = Protocol.from_dict(d, check_settings=False).to_dict()
+    except (ProtocolError, TypeError, ValueError):
+        d = dict(d)
+    return {k: v for k, v in d.items() if k not in PROTOCOL_METADATA}
+
+
 def dict_differences(a: dict | None, b: dict | None, prefix: str = "") -> list[tuple[str, object, object]]:
     """Keys whose values differ between two nested dicts: ``[(dotted_key, value_a, value_b)]``
     (a key missing on one side has value ``"<missing>"``)."""
@@ -99,7 +117,7 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
     warnings_: list[str] = []
     notes: list[str] = []
 
-    pdiff = dict_differences(run_a.protocol, run_b.protocol, "protocol")
+    pdiff = dict_differences(_protocol_for_pairing(run_a.protocol), _protocol_for_pairing(run_b.protocol), "protocol")
     if pdiff:
         warnings_.append(f"protocols differ in {len(pdiff)} key(s): {_fmt_diffs(pdiff)}")
     env_a, env_b = run_a.config.get("env"), run_b.config.get("env")

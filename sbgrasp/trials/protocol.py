@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 
 KINDS = ("isolated", "clutter")
+SPLITS = ("dev", "test")
+TRIAL_ORDERS = ("by_pose", "shuffled")
 
 
 class ProtocolError(ValueError):
@@ -63,6 +65,9 @@ class Protocol:
     repeat_angle_deg: float = 15.0
     max_consecutive_failures: int | None = None
     description: str = ""
+    split: str = "dev"
+    chosen: tuple[str, ...] = ()
+    trial_order: str = "by_pose"
 
     def __post_init__(self):
         _validate_fields(self)
@@ -71,6 +76,7 @@ class Protocol:
         d = dataclasses.asdict(self)
         d["objects"] = list(self.objects) if self.objects is not None else None
         d["num_objects"] = list(self.num_objects)
+        d["chosen"] = list(self.chosen)
         return d
 
     @classmethod
@@ -217,6 +223,18 @@ def _validate_fields(p: "Protocol") -> None:
         raise bad("max_consecutive_failures", "a positive integer or null", p.max_consecutive_failures)
     if not isinstance(p.description, str):
         raise bad("description", "a string", p.description)
+    if p.split not in SPLITS:
+        raise ProtocolError(f"field 'split' must be one of {', '.join(SPLITS)}, got {_json_type(p.split)}")
+    if isinstance(p.chosen, str) or not isinstance(p.chosen, (list, tuple)) \
+            or not all(isinstance(c, str) and c for c in p.chosen):
+        raise bad("chosen", "a list of non-empty strings (what was chosen on this protocol)", p.chosen)
+    object.__setattr__(p, "chosen", tuple(p.chosen))
+    if p.split == "test" and p.chosen:
+        raise ProtocolError("a test protocol has nothing chosen on it: field 'chosen' must be empty "
+                            "(a protocol something was chosen on is a dev protocol: set split to \"dev\")")
+    if p.trial_order not in TRIAL_ORDERS:
+        raise ProtocolError(f"field 'trial_order' must be one of {', '.join(TRIAL_ORDERS)}, "
+                            f"got {_json_type(p.trial_order)}")
 
 
 def _check_section(section: str, overrides: dict, defaults: dict) -> None:
@@ -322,17 +340,26 @@ def default_objects(protocol: Protocol, catalogue) -> tuple[str, ...]:
     return tuple(sorted(i.name for i in catalogue.select(scale_classes=classes, canonical_only=True)))
 
 
+def isolated_sequence(protocol: Protocol, names) -> list[tuple[str, int]]:
+    """The (object name, pose index) of every isolated trial, in trial order (``trial_order``):
+    "by_pose" is pose 0 of every object (sorted names), then pose 1, ...; "shuffled" permutes that
+    list with a generator seeded by the protocol seed alone."""
+    pairs = [(name, pose) for pose in range(protocol.poses_per_object) for name in sorted(names)]
+    if protocol.trial_order == "shuffled":
+        rng = np.random.default_rng(np.random.SeedSequence([int(protocol.seed), 0x5EED0D]))
+        pairs = [pairs[j] for j in rng.permutation(len(pairs))]
+    return pairs
+
+
 def trial_list(protocol: Protocol, catalogue, limit: int | None = None) -> list[TrialSpec]:
-    """Every trial of the protocol in a fixed order: for isolated protocols pose 0 of every object
-    (sorted names), then pose 1 of every object, ... so that the first N trials cover N objects."""
+    """Every trial of the protocol in a fixed order: for isolated protocols the order of
+    :func:`isolated_sequence` (by default pose 0 of every object, then pose 1, ..., so that the
+    first N trials cover N objects); trial i's seed is :func:`trial_seed` of i."""
     specs: list[TrialSpec] = []
     if protocol.kind == "isolated":
-        names = sorted(default_objects(protocol, catalogue))
-        i = 0
-        for pose in range(protocol.poses_per_object):
-            for name in names:
-                specs.append(TrialSpec(i, trial_seed(protocol.seed, i), "isolated", name, pose))
-                i += 1
+        pairs = isolated_sequence(protocol, default_objects(protocol, catalogue))
+        for i, (name, pose) in enumerate(pairs):
+            specs.append(TrialSpec(i, trial_seed(protocol.seed, i), "isolated", name, pose))
     else:
         for i in range(protocol.scenes):
             specs.append(TrialSpec(i, trial_seed(protocol.seed, i), "clutter"))

@@ -162,6 +162,7 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
         "workers": options.workers,
         "video": options.video,
         "attribute_failures": options.attribute_failures,
+        "source": source_state(),
     }
     if options.save_observations:
         config["save_observations"] = str(options.save_observations)
@@ -272,6 +273,25 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
                          "finishes the run once the detector works again", summary, stopped["trial"], unstarted,
                          reason)
     return summary
+
+
+def source_state() -> dict | None:
+    """The git commit sbgrasp runs from and whether its tracked files differ from it
+    (``{"commit": sha, "dirty": bool}``), or None outside a git checkout (an installed wheel):
+    what a test protocol's run records to show which frozen state it judged."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():
+        return None
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                                timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return {"commit": commit, "dirty": bool(dirty)}
 
 
 def _inline_numerics(options: RunOptions) -> dict | None:
