@@ -321,15 +321,20 @@ def test_handshake_fields_and_config():
         assert "my-net" in det.describe() and "w-2024" in det.describe()
 
 
-def test_privileged_ground_truth_only_when_declared_and_allowed():
+def test_privileged_ground_truth_only_when_declared_and_allowed(tmp_path):
+    meshes = tmp_path / "x"
+    meshes.mkdir()
+    for n in ("mug", "pen"):
+        (meshes / f"{n}.obj").write_text("v 0 0 0\n")
+    mug, pen = str((meshes / "mug.obj").resolve()), str((meshes / "pen.obj").resolve())
     truth = [PrivilegedObject(name="mug", body_id=4, T_world_obj=np.diag([1.0, 1.0, 1.0, 1.0]),
-                              mesh_path="/x/mug.obj", scale_class="medium", mass_kg=0.3),
-             PrivilegedObject(name="pen", body_id=5, T_world_obj=np.eye(4) * 2, mesh_path="/x/pen.obj",
+                              mesh_path=mug, scale_class="medium", mass_kg=0.3),
+             PrivilegedObject(name="pen", body_id=5, T_world_obj=np.eye(4) * 2, mesh_path=pen,
                               scale_class="small", mass_kg=0.01)]
     inp = synthetic_input()
     inp.privileged = truth
     oracle = FakeDetector(privileged=True)
-    with start(oracle) as srv:
+    with start(oracle, ground_truth_dirs=[meshes]) as srv:
         with pytest.raises(RemoteProtocolError, match="privileged.*send_privileged=True"):
             client(srv).privileged
         det = client(srv, send_privileged=True)
@@ -338,11 +343,11 @@ def test_privileged_ground_truth_only_when_declared_and_allowed():
     got = oracle.seen[0]
     assert got.has_privileged
     assert [(o.name, o.body_id, o.mesh_path, o.scale_class, o.mass_kg) for o in got.privileged] == \
-        [("mug", 4, "/x/mug.obj", "medium", 0.3), ("pen", 5, "/x/pen.obj", "small", 0.01)]
+        [("mug", 4, mug, "medium", 0.3), ("pen", 5, pen, "small", 0.01)]
     assert np.array_equal(got.privileged[1].T_world_obj, np.eye(4) * 2)
     # a non-privileged server gets no ground truth even when the client may send it
     plain = FakeDetector()
-    with start(plain) as srv:
+    with start(plain, ground_truth_dirs=[meshes]) as srv:
         det = client(srv, send_privileged=True)
         assert det.privileged is False
         det.detect(inp)
@@ -386,7 +391,8 @@ def test_detector_exception_is_an_error_reply_and_the_server_keeps_serving():
         det = client(srv)
         with pytest.raises(RemoteDetectError, match=r"'boom' at 127\.0\.0\.1:\d+ raised ValueError: no cloud") as ei:
             det.detect(synthetic_input(trial=0))
-        assert ei.value.remote_type == "ValueError" and "no cloud on trial zero" in ei.value.remote_traceback
+        assert ei.value.remote_type == "ValueError" and ei.value.remote_traceback == ""  # tracebacks stay there
+        assert "Traceback" not in str(ei.value) and "remote_server.py" not in str(ei.value)
         assert len(det.detect(synthetic_input(trial=1))) == 3  # same connection, still serving
         assert det.reconnects == 0
 
@@ -716,8 +722,9 @@ def test_every_np_load_refuses_pickles():
             assert "allow_pickle" in kw and isinstance(kw["allow_pickle"], ast.Constant) \
                 and kw["allow_pickle"].value is False, f"{path.name}:{call.lineno}"
         assert "pickle" not in {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    assert len([n for n in ast.walk(ast.parse(SERVER_FILE.read_text())) if isinstance(n, ast.Call)
-                and getattr(n.func, "attr", "") == "load"]) >= 1
+    # payloads are read by the server's own .npz reader (limits counted as read), never by np.load
+    assert not [n for n in ast.walk(ast.parse(SERVER_FILE.read_text())) if isinstance(n, ast.Call)
+                and getattr(n.func, "attr", "") == "load"]
 
 
 # ----------------------------------------------------------------------------- safety and independence

@@ -4,7 +4,8 @@ A detector that cannot be imported next to sbgrasp (its own environment, its own
 in its own process behind :func:`serve` (from :mod:`sbgrasp.detectors.remote_server`, a single
 file that needs only the standard library and numpy); the harness talks to it through a
 :class:`RemoteDetector`, which implements the detector protocol (``name``, ``privileged``,
-``detect(inp)``). The wire format is documented in :mod:`sbgrasp.detectors.remote_server`.
+``detect(inp)``). The wire format, the server's limits and the authentication are documented in
+``docs/guide/remote_detectors.md``.
 Serving a detector the registry loads (``sbgrasp serve-detector``) is
 :func:`sbgrasp.detectors.serving.serve_spec`: the registry loads this module for ``remote:``
 specs, so the server side, which loads detectors through the registry, lives apart from it.
@@ -24,8 +25,18 @@ Client behaviour:
 - Replies are validated like any in-process detector's (:func:`sbgrasp.grasp.validate_grasp_array`,
   the same :class:`~sbgrasp.grasp.GraspFormatError` messages as
   :class:`sbgrasp.detectors.registry.CheckedDetector`) and sorted by score.
-- An exception inside the served detector comes back as :class:`RemoteDetectError` (with the
-  server's traceback); a refused request or broken reply as :class:`RemoteProtocolError`.
+- An exception inside the served detector comes back as :class:`RemoteDetectError` (its
+  message; the traceback stays in the server's log); a refused request, or a reply that is
+  malformed in any way (however deeply nested its stats, more than ``max_grasps`` rows), as
+  :class:`RemoteProtocolError` naming the server. A busy server (``ServerBusy``) is retried like
+  a dropped connection.
+- Limits the server states in its handshake (image pixels, workspace extent) are checked before
+  sending; each request carries ``deadline_s`` (``timeout_s``), after which the
+  server stops working on it.
+- Authentication: with a shared secret (``auth_token_file``, else ``$SBGRASP_DETECTOR_TOKEN``)
+  the client answers the server's HMAC challenge and checks the server's proof; a server that
+  does not authenticate is then refused, and so is a server that asks for a secret the client
+  lacks.
 - Ground truth is sent only when the server declares a privileged detector AND the client was
   built with ``send_privileged=True``; a privileged server without it fails the handshake.
   Of the optional images (rgb, segmentation) only those the server asks for (``inputs``) are sent.
@@ -35,7 +46,9 @@ Client behaviour:
 
 from __future__ import annotations
 
+import hmac
 import json
+import os
 import select
 import socket
 import threading
@@ -47,6 +60,8 @@ import numpy as np
 from sbgrasp.detectors.remote_server import (  # noqa: F401  (re-exported: the server API)
     CAMERA_CONVENTION,
     DEFAULT_HOST,
+    AUTH_SCHEME,
+    AUTH_TOKEN_ENV,
     DEFAULT_MAX_MESSAGE_BYTES,
     DEFAULT_PORT,
     FRAME,
@@ -61,6 +76,7 @@ from sbgrasp.detectors.remote_server import (  # noqa: F401  (re-exported: the s
     OPTIONAL_INPUTS,
     SBGRASP_WIRE_VERSION,
     DetectorServer,
+    LimitExceeded,
     MessageTooLarge,
     Observation,
     PeerClosed,
@@ -68,11 +84,15 @@ from sbgrasp.detectors.remote_server import (  # noqa: F401  (re-exported: the s
     decode_observation,
     encode_observation,
     flag,
+    auth_digest,
     integer,
+    load_auth_token,
+    number,
     pack_payload,
     read_message,
     read_observation,
     serve,
+    ServerLimits,
     text,
     unpack_payload,
     write_message,
@@ -81,6 +101,9 @@ from sbgrasp.detectors.remote_server import (  # noqa: F401  (re-exported: the s
 from sbgrasp.grasp import GraspFormatError, sort_by_score, validate_grasp_array
 
 SPEC_PREFIX = "remote:"
+DEFAULT_MAX_GRASPS = 10000  # rows in one reply (the shipped detectors send at most a few hundred)
+MAX_STATS_CHARS = 1 << 20  # the served detector's stats_json
+MAX_STATS_DEPTH = 32
 
 
 # ----------------------------------------------------------------------------- errors
@@ -101,6 +124,14 @@ class RemoteProtocolError(RemoteDetectorError):
 
 class RemoteVersionError(RemoteProtocolError):
     """The server speaks another wire version."""
+
+
+class RemoteAuthError(RemoteProtocolError):
+    """Authentication failed: a wrong or missing shared secret on either side."""
+
+
+class RemoteBusy(RemoteDetectorError):
+    """The server refused a connection or a request because it is full; retried like a drop."""
 
 
 class RemoteDetectError(RuntimeError):
@@ -152,7 +183,7 @@ def parse_remote_spec(spec: str) -> tuple[str, int]:
 def load_remote(spec: str, **kwargs) -> "RemoteDetector":
     """A :class:`RemoteDetector` for ``remote:HOST:PORT``; ``kwargs`` are its options
     (``timeout_s``, ``retries``, ``send_privileged``, ``connect_timeout_s``, ``retry_delay_s``,
-    ``max_message_bytes``). Does not connect."""
+    ``max_message_bytes``, ``max_grasps``, ``auth_token_file``). Does not connect."""
     host, port = parse_remote_spec(spec)
     unknown = sorted(set(kwargs) - set(RemoteDetector.OPTIONS))
     if unknown:
@@ -214,15 +245,18 @@ class RemoteDetector:
     ``connect_timeout_s``: limit of the TCP connect within it; ``retries``: re-sends after a
     dropped connection, each after reconnecting; ``send_privileged``: send ground truth to a
     server that declares a privileged detector; ``max_message_bytes``: the largest message sent
-    or received.
+    or received; ``max_grasps``: the most rows a reply may hold; ``auth_token_file``: a file with
+    the shared secret (default: ``$SBGRASP_DETECTOR_TOKEN`` if set, else no authentication).
     """
 
-    OPTIONS = ("timeout_s", "retries", "send_privileged", "connect_timeout_s", "retry_delay_s", "max_message_bytes")
+    OPTIONS = ("timeout_s", "retries", "send_privileged", "connect_timeout_s", "retry_delay_s", "max_message_bytes",
+               "max_grasps", "auth_token_file")
     rehearses = False  # a scene probe cannot cross the socket
 
     def __init__(self, host: str, port: int, timeout_s: float = 60.0, retries: int = 1, send_privileged: bool = False,
                  connect_timeout_s: float = 5.0, retry_delay_s: float = 0.5,
-                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES):
+                 max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES, max_grasps: int = DEFAULT_MAX_GRASPS,
+                 auth_token_file: str | None = None):
         if not host:
             raise ValueError("RemoteDetector needs a host")
         port = int(port)
@@ -234,6 +268,8 @@ class RemoteDetector:
             raise ValueError(f"retries must be >= 0, got {retries}")
         if int(max_message_bytes) < MIN_MAX_MESSAGE_BYTES:
             raise ValueError(f"max_message_bytes must be at least {MIN_MAX_MESSAGE_BYTES}, got {max_message_bytes}")
+        if int(max_grasps) < 1:
+            raise ValueError(f"max_grasps must be >= 1, got {max_grasps}")
         self.host = str(host).strip("[]")
         self.port = port
         self.address = format_address(self.host, port)
@@ -244,6 +280,9 @@ class RemoteDetector:
         self.retry_delay_s = float(retry_delay_s)
         self.send_privileged = bool(send_privileged)
         self.max_message_bytes = int(max_message_bytes)
+        self.max_grasps = int(max_grasps)
+        self.auth_token_file = str(auth_token_file) if auth_token_file else None
+        self._token = load_auth_token(self.auth_token_file)  # ValueError: unreadable or too short
         self.server_info: dict | None = None  # the first handshake's HELLO_REPLY
         self.last_stats: dict | None = None   # the served detector's last_stats, when it sends them
         self.last_timing: dict = {}           # encode / round trip / server detect / decode seconds
@@ -264,8 +303,10 @@ class RemoteDetector:
         with self._lock:
             t0 = time.perf_counter()
             info = self.connect()
-            payload = pack_payload(encode_observation(inp, include_privileged=self.privileged,
-                                                      inputs=info["inputs"]))
+            self._check_limits(inp, info)
+            arrays = encode_observation(inp, include_privileged=self.privileged, inputs=info["inputs"])
+            arrays["deadline_s"] = np.float64(self.timeout_s)  # the server stops working on it after this
+            payload = pack_payload(arrays)
             limit = min(self.max_message_bytes, int(info.get("max_message_bytes", self.max_message_bytes)))
             if len(payload) > limit:
                 raise RemoteProtocolError(
@@ -284,6 +325,10 @@ class RemoteDetector:
             if "grasps" not in arrays:
                 raise RemoteProtocolError(f"the GRASPS reply from {self.address} lacks the entry 'grasps'")
             raw = arrays["grasps"]
+            if raw.ndim >= 1 and raw.shape[0] > self.max_grasps:
+                raise RemoteProtocolError(f"the GRASPS reply from {self.address} has {raw.shape[0]} grasps, over this "
+                                          f"client's max_grasps={self.max_grasps} (--detector-arg max_grasps=N "
+                                          "to allow more); refused")
             try:  # as CheckedDetector does for an in-process detector
                 grasps = np.asarray(raw, dtype=np.float64)
             except (TypeError, ValueError):
@@ -295,21 +340,64 @@ class RemoteDetector:
             except (TypeError, ValueError) as exc:
                 raise GraspFormatError(f"detector {self.name!r} returned malformed grasps: not an array of real "
                                        f"numbers (dtype {raw.dtype}: {exc})") from exc
-            stats = None
-            if "stats_json" in arrays:
-                try:
-                    stats = json.loads(text(arrays, "stats_json"))
-                except (ValueError, WireFormatError):
-                    stats = None
-            self.last_stats = stats if isinstance(stats, dict) else None
+            self.last_stats = self._stats_from(arrays)
             out = sort_by_score(grasps)
             t3 = time.perf_counter()
-            d = arrays.get("detect_s")
-            server_s = float(d) if d is not None and d.ndim == 0 else float("nan")
+            try:
+                server_s = number(arrays, "detect_s", float("nan"))
+            except WireFormatError as exc:
+                raise RemoteProtocolError(f"malformed GRASPS reply from {self.address}: {exc}") from None
             self.last_timing = {"encode_s": t1 - t0, "round_trip_s": t2 - t1, "server_detect_s": server_s,
                                 "decode_s": t3 - t2, "total_s": t3 - t0,
                                 "overhead_s": (t3 - t0) - (server_s if server_s == server_s else 0.0)}
             return out
+
+    def _check_limits(self, inp, info: dict) -> None:
+        """Refuse, before sending, an observation over a limit the server stated in its handshake."""
+        where = f"trial {getattr(inp, 'trial', -1)} attempt {getattr(inp, 'attempt', -1)}"
+        depth = np.asarray(inp.depth_m)
+        cap = info.get("max_image_pixels")
+        if cap and depth.ndim == 2 and depth.size > cap:
+            raise RemoteProtocolError(
+                f"the depth image of {where} is {depth.shape[1]} x {depth.shape[0]} = {depth.size} pixels, over the "
+                f"max_image_pixels={cap} that the detector server at {self.address} accepts; nothing was sent")
+        cap = info.get("max_workspace_extent_m")
+        if cap:
+            extent = float(np.max(np.asarray(inp.workspace_max_m, dtype=np.float64)
+                                  - np.asarray(inp.workspace_min_m, dtype=np.float64)))
+            if extent > cap:
+                raise RemoteProtocolError(
+                    f"the workspace box of {where} spans {extent:.4g} m, over the max_workspace_extent_m={cap:g} m "
+                    f"that the detector server at {self.address} accepts; nothing was sent")
+
+    def _stats_from(self, arrays: dict) -> dict | None:
+        """The served detector's stats (``stats_json``); a malformed one is a RemoteProtocolError."""
+        if "stats_json" not in arrays:
+            return None
+        bad = f"malformed GRASPS reply from {self.address}: stats_json"
+        try:
+            raw = text(arrays, "stats_json")
+        except WireFormatError as exc:
+            raise RemoteProtocolError(f"malformed GRASPS reply from {self.address}: {exc}") from None
+        if len(raw) > MAX_STATS_CHARS:
+            raise RemoteProtocolError(f"{bad} has {len(raw)} characters, over {MAX_STATS_CHARS}")
+        try:
+            stats = json.loads(raw)
+        except RecursionError:
+            raise RemoteProtocolError(f"{bad} is nested too deeply to read (at most {MAX_STATS_DEPTH} levels)") \
+                from None
+        except ValueError as exc:
+            raise RemoteProtocolError(f"{bad} is not JSON ({exc})") from None
+        if not isinstance(stats, dict):
+            raise RemoteProtocolError(f"{bad} is a JSON {type(stats).__name__}, not an object")
+        stack = [(stats, 1)]
+        while stack:  # iteratively: the depth check itself must not recurse
+            value, depth = stack.pop()
+            if depth > MAX_STATS_DEPTH:
+                raise RemoteProtocolError(f"{bad} is nested more than {MAX_STATS_DEPTH} levels deep")
+            children = value.values() if isinstance(value, dict) else value if isinstance(value, list) else ()
+            stack.extend((v, depth + 1) for v in children if isinstance(v, (dict, list)))
+        return stats
 
     # -- connection
 
@@ -374,18 +462,43 @@ class RemoteDetector:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
             from sbgrasp import __version__
 
-            hello = pack_payload({"wire_version": np.int64(SBGRASP_WIRE_VERSION),
-                                  "client": np.array(f"sbgrasp {__version__} RemoteDetector"),
-                                  "send_privileged": np.bool_(self.send_privileged)})
+            hello = {"wire_version": np.int64(SBGRASP_WIRE_VERSION),
+                     "client": np.array(f"sbgrasp {__version__} RemoteDetector"),
+                     "send_privileged": np.bool_(self.send_privileged)}
             sock.settimeout(max(1e-3, deadline - time.monotonic()))
-            write_message(sock, KIND_HELLO, hello)
+            write_message(sock, KIND_HELLO, pack_payload(hello))
             kind, arrays = self._read_reply(sock, deadline, "HELLO")
+            proof = None
+            if kind == KIND_ERROR and self._kind_of(arrays) == "auth" and "auth_challenge" in arrays:
+                if self._token is None:
+                    raise RemoteAuthError(
+                        f"the detector server at {self.address} requires authentication, and this client has no "
+                        f"shared secret: give it with --detector-arg auth_token_file=PATH or ${AUTH_TOKEN_ENV}")
+                challenge, nonce = self._text(arrays, "auth_challenge", "ERROR"), os.urandom(16).hex()
+                hello.update(auth_response=np.array(auth_digest(self._token, "client", challenge, nonce)),
+                             auth_nonce=np.array(nonce))
+                sock.settimeout(max(1e-3, deadline - time.monotonic()))
+                write_message(sock, KIND_HELLO, pack_payload(hello))
+                kind, arrays = self._read_reply(sock, deadline, "HELLO")
+                proof = auth_digest(self._token, "server", challenge, nonce)
         except BaseException:
             sock.close()
             raise
         if kind == KIND_ERROR:
             sock.close()
             raise self._error_from(arrays, "HELLO")
+        if self._token is not None:
+            got = arrays.get("auth_proof")
+            if proof is None:
+                sock.close()
+                raise RemoteAuthError(f"the detector server at {self.address} does not authenticate, but this client "
+                                      "has a shared secret (auth_token_file or $" + AUTH_TOKEN_ENV + "): refusing "
+                                      "a server that cannot prove it knows the secret")
+            if got is None or got.ndim != 0 or got.dtype.kind != "U" or not hmac.compare_digest(
+                    str(got[()]).encode("utf-8", "replace"), proof.encode("ascii")):
+                sock.close()
+                raise RemoteAuthError(f"the detector server at {self.address} did not prove it knows the shared "
+                                      "secret: refusing it")
         if kind != KIND_HELLO_REPLY:
             sock.close()
             raise RemoteProtocolError(f"{self.address} answered HELLO with a {KIND_NAMES.get(kind, kind)} message")
@@ -404,7 +517,13 @@ class RemoteDetector:
                     "grasp_format": text(arrays, "grasp_format"), "privileged": flag(arrays, "privileged"),
                     "max_message_bytes": integer(arrays, "max_message_bytes", DEFAULT_MAX_MESSAGE_BYTES),
                     "inputs": [i for i in text(arrays, "inputs", ",".join(OPTIONAL_INPUTS)).split(",") if i],
-                    "server": text(arrays, "server", "")}
+                    "server": text(arrays, "server", ""), "auth": text(arrays, "auth", "none")}
+            for key in ("max_image_pixels", "max_privileged_objects", "workers"):
+                if key in arrays:
+                    info[key] = integer(arrays, key)
+            for key in ("max_workspace_extent_m", "max_detect_s", "idle_timeout_s", "read_timeout_s"):
+                if key in arrays:
+                    info[key] = number(arrays, key)
         except WireFormatError as exc:
             raise RemoteProtocolError(f"malformed handshake from {self.address}: {exc}") from None
         if info["wire_version"] != SBGRASP_WIRE_VERSION:
@@ -455,11 +574,24 @@ class RemoteDetector:
                 from None
         return kind, arrays
 
+    def _text(self, arrays: dict, key: str, what: str, default: str | None = None) -> str:
+        try:
+            return text(arrays, key, default)
+        except WireFormatError as exc:
+            raise RemoteProtocolError(f"malformed {what} reply from {self.address}: {exc}") from None
+
+    def _kind_of(self, arrays: dict) -> str:
+        return self._text(arrays, "error_kind", "ERROR", "detector")
+
     def _error_from(self, arrays: dict, what: str) -> Exception:
-        message = text(arrays, "message", "(no message)")
-        etype = text(arrays, "error_type", "")
-        ekind = text(arrays, "error_kind", "detector")
-        tb = text(arrays, "traceback", "")
+        message = self._text(arrays, "message", "ERROR", "(no message)")
+        etype = self._text(arrays, "error_type", "ERROR", "")
+        ekind = self._kind_of(arrays)
+        tb = self._text(arrays, "traceback", "ERROR", "")
+        if ekind == "busy":
+            return RemoteBusy(f"the detector server at {self.address} is busy: {message}")
+        if ekind == "auth":
+            return RemoteAuthError(f"the detector server at {self.address} refused {what}: {message}")
         if ekind == "protocol":
             cls = RemoteVersionError if etype == "WireVersionError" else RemoteProtocolError
             return cls(f"the detector server at {self.address} refused {what}: {message}")
@@ -488,11 +620,17 @@ class RemoteDetector:
                     return KIND_HELLO_REPLY, {}
                 self._sock.settimeout(max(1e-3, deadline - time.monotonic()))
                 write_message(self._sock, kind, payload)
-                return self._read_reply(self._sock, deadline, KIND_NAMES.get(kind, str(kind)))
+                reply = self._read_reply(self._sock, deadline, KIND_NAMES.get(kind, str(kind)))
+                if reply[0] == KIND_ERROR and self._kind_of(reply[1]) == "busy":
+                    raise self._error_from(reply[1], KIND_NAMES.get(kind, str(kind)))
+                return reply
             except socket.timeout:
                 self._drop()
                 raise RemoteTimeout(f"the remote detector at {self.address} did not answer within "
                                     f"{self.timeout_s:g} s (timeout_s); the connection was closed") from None
+            except RemoteBusy as exc:  # full: like a dropped connection, try again after retry_delay_s
+                self._drop()
+                last = exc
             except (RemoteDetectorError, RemoteDetectError):
                 self._drop()
                 raise
@@ -502,6 +640,8 @@ class RemoteDetector:
             except _DROPPED as exc:
                 self._drop()
                 last = exc
+        if isinstance(last, RemoteBusy):
+            raise RemoteBusy(f"{last}; tried {tries} time(s)") from None
         raise RemoteDetectorError(
             f"the remote detector at {self.address} is unreachable or dropped the connection "
             f"({type(last).__name__}: {last}); tried {tries} time(s), reconnecting each time. "
@@ -522,7 +662,8 @@ class RemoteDetector:
         return {"spec": self.name, "host": self.host, "port": self.port, "timeout_s": self.timeout_s,
                 "connect_timeout_s": self.connect_timeout_s, "retries": self.retries,
                 "retry_delay_s": self.retry_delay_s, "send_privileged": self.send_privileged,
-                "max_message_bytes": self.max_message_bytes, "wire_version": SBGRASP_WIRE_VERSION,
+                "max_message_bytes": self.max_message_bytes, "max_grasps": self.max_grasps,
+                "auth": AUTH_SCHEME if self._token is not None else "none", "wire_version": SBGRASP_WIRE_VERSION,
                 "server": dict(info)}
 
     def __repr__(self) -> str:

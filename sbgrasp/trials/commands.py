@@ -72,25 +72,56 @@ def register(sub) -> None:
 
     s = sub.add_parser("serve-detector", help="serve a detector over a socket, for --detector remote:HOST:PORT",
                        description="Serve a detector the registry knows over a socket (wire format v1, "
-                                   "see sbgrasp.detectors.remote_server) until Ctrl-C. Prints the address it "
+                                   "docs/guide/remote_detectors.md) until Ctrl-C. Prints the address it "
                                    "listens on; run trials with --detector remote:HOST:PORT. Binds to 127.0.0.1 "
-                                   "unless --allow-remote; there is no authentication (prefer an SSH tunnel). "
-                                   "Exit status 0 when stopped; 2 for a bad argument or an address in use.")
+                                   "unless --allow-remote; clients authenticate with a shared secret when one is "
+                                   "given (--auth-token-file or $SBGRASP_DETECTOR_TOKEN); no encryption (prefer an "
+                                   "SSH tunnel). Each client's cost is bounded (the limits below, stated in the "
+                                   "handshake). Exit status 0 when stopped; 1 when the server cannot go on; 2 for "
+                                   "a bad argument or an address in use.")
     s.add_argument("spec", help="registered name (antipodal, baseline, ...), NAME@WEIGHTS or module:callable")
     s.add_argument("--port", type=non_negative_int, default=5757,
                    help="TCP port (default 5757; 0 = a free port, printed when the server starts)")
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1; another one needs --allow-remote)")
     s.add_argument("--allow-remote", action="store_true",
-                   help="allow listening on an address other machines can reach (no authentication, no "
-                        "encryption: trusted networks only)")
+                   help="allow listening on an address other machines can reach (no encryption: trusted networks "
+                        "or a tunnel; give a shared secret with --auth-token-file)")
+    s.add_argument("--auth-token-file", metavar="FILE",
+                   help="a file holding a shared secret (>= 16 characters) that every client must prove it knows "
+                        "(HMAC-SHA256 challenge); default: $SBGRASP_DETECTOR_TOKEN if set, else no authentication")
     s.add_argument("--detector-arg", action="append", default=[], metavar="KEY=JSON",
                    help="keyword argument for the detector (repeatable), value parsed as JSON (else a string), "
                         "e.g. seed=3 or all_seeds=true")
     s.add_argument("--max-message-mb", type=positive_float, metavar="MB",
                    help="the largest message received or sent, in MiB (default 64)")
     s.add_argument("--concurrent", action="store_true",
-                   help="let detect calls of several clients overlap (default: one at a time)")
+                   help="let detect calls of several clients overlap on one detector instance (it must be "
+                        "thread-safe; 4 at once unless --workers)")
+    s.add_argument("--workers", type=positive_int, metavar="N",
+                   help="detect calls at once (default 1); without --concurrent each worker loads its own "
+                        "detector instance (N times the memory)")
+    s.add_argument("--ground-truth-dir", action="append", default=None, metavar="DIR",
+                   help="privileged detectors: a folder whose files requests may name as meshes (repeatable; "
+                        "default: the shipped and the user object libraries); no other file is opened")
+    lim = s.add_argument_group("limits per client (stated in the handshake; requests above them are refused)")
+    lim.add_argument("--max-connections", type=positive_int, metavar="N",
+                     help="connections open at once (default 64); beyond it the longest-idle one is closed, or "
+                          "the new one refused as busy")
+    lim.add_argument("--handshake-timeout", type=positive_float, metavar="S",
+                     help="seconds from connecting to the end of the handshake (default 10)")
+    lim.add_argument("--idle-timeout", type=positive_float, metavar="S",
+                     help="seconds a connection may wait between messages (default 300)")
+    lim.add_argument("--read-timeout", type=positive_float, metavar="S",
+                     help="seconds from a message's first byte to its last (default 60)")
+    lim.add_argument("--max-detect-s", type=positive_float, metavar="S",
+                     help="a request's deadline in seconds; past it the server stops working on it (default 60)")
+    lim.add_argument("--max-queue", type=positive_int, metavar="N",
+                     help="requests waiting for the detector (default 64); beyond it a request is refused as busy")
+    lim.add_argument("--max-image-pixels", type=positive_int, metavar="N",
+                     help="largest depth image, width x height (default 2304000 = 1920 x 1200)")
+    lim.add_argument("--max-workspace-m", type=positive_float, metavar="M",
+                     help="largest workspace box, metres per axis (default 2)")
     s.add_argument("--version-label", metavar="TEXT",
                    help="the detector version the handshake reports and runs record (default: sbgrasp's version)")
     s.set_defaults(func=run_serve_detector_cmd)
@@ -214,9 +245,17 @@ def run_trials_cmd(args) -> int:
     return 0
 
 
+_SERVE_LIMIT_FLAGS = (("max_connections", "max_connections"), ("handshake_timeout", "handshake_timeout_s"),
+                      ("idle_timeout", "idle_timeout_s"), ("read_timeout", "read_timeout_s"),
+                      ("max_detect_s", "max_detect_s"), ("max_queue", "max_queue"),
+                      ("max_image_pixels", "max_image_pixels"), ("max_workspace_m", "max_workspace_extent_m"))
+
+
 def run_serve_detector_cmd(args) -> int:
-    from sbgrasp.cli_support import UserError
-    from sbgrasp.detectors.remote_server import DEFAULT_MAX_MESSAGE_BYTES
+    from pathlib import Path
+
+    from sbgrasp.cli_support import RunFailedError, UserError
+    from sbgrasp.detectors.remote_server import ServerLimits, load_auth_token
     from sbgrasp.detectors.serving import serve_spec
 
     if args.spec.startswith("remote:"):
@@ -224,19 +263,39 @@ def run_serve_detector_cmd(args) -> int:
     if not 0 <= args.port <= 65535:
         raise UserError(f"--port must be in 0..65535, got {args.port}")
     kwargs = _detector_kwargs(args.detector_arg)
-    max_bytes = DEFAULT_MAX_MESSAGE_BYTES if args.max_message_mb is None else int(args.max_message_mb * 2 ** 20)
+    given = {field: getattr(args, flag) for flag, field in _SERVE_LIMIT_FLAGS if getattr(args, flag) is not None}
+    if args.max_message_mb is not None:
+        given["max_message_bytes"] = int(args.max_message_mb * 2 ** 20)
+    try:
+        limits = ServerLimits(**given)
+        token = load_auth_token(args.auth_token_file)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    dirs = None
+    if args.ground_truth_dir:
+        dirs = [Path(d) for d in args.ground_truth_dir]
+        for d in dirs:
+            if not d.is_dir():
+                raise UserError(f"--ground-truth-dir {d}: no such directory")
+    if args.workers and args.workers > 1 and not args.concurrent:
+        print(f"sbgrasp serve-detector: loading {args.workers} instances of {args.spec!r} (one per worker)",
+              file=sys.stderr, flush=True)
     server = serve_spec(args.spec, port=args.port, host=args.host, allow_remote=args.allow_remote,
-                        detector_kwargs=kwargs, max_message_bytes=max_bytes, concurrent=args.concurrent,
-                        version=args.version_label, background=True)
+                        detector_kwargs=kwargs, concurrent=args.concurrent, version=args.version_label,
+                        background=True, limits=limits, workers=args.workers, auth_token=token,
+                        ground_truth_dirs=dirs)
     # stdout: the one line a script waits for (the port, when --port 0 picked one)
     print(f"listening on {server.address}: run with --detector remote:{server.address}", flush=True)
     try:
-        while server._thread is not None and server._thread.is_alive():
-            server._thread.join(0.5)
+        while not server.wait(0.5):
+            pass
     except KeyboardInterrupt:
         print("sbgrasp serve-detector: stopped", file=sys.stderr, flush=True)
     finally:
         server.close()
+    if server.failure is not None:  # not a clean stop: a supervisor must see it and restart the server
+        raise RunFailedError(f"the detector server on {server.address} cannot go on: "
+                             f"{type(server.failure).__name__}: {server.failure}")
     return 0
 
 
