@@ -51,6 +51,7 @@ COMMAND_MODULES = (
     "sbgrasp.evaluation.commands",
     "sbgrasp.training.commands",
     "sbgrasp.bench.commands",
+    "sbgrasp.experiments.commands",
 )
 
 

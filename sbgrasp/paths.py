@@ -70,3 +70,10 @@ def require_file(path: Path, what: str) -> Path:
     if not path.is_file():
         raise AssetNotFoundError(f"{what} not found: {path}")
     return path
+
+
+def repository_root() -> Path:
+    """The root of the clone sbgrasp runs from (the folder holding ``sbgrasp/``): where
+    ``experiments/`` and ``docs/`` are. Installed from a wheel there is none: the folder is the
+    package's parent, which holds no ``experiments/``."""
+    return _PACKAGE.parent

@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from sbgrasp.bench.check import check, format_table, mcnemar_one_sided
+from sbgrasp.bench.check import check, format_table
+from sbgrasp.trials.stats import mcnemar_midp_one_sided, mcnemar_one_sided
 from sbgrasp.bench.run import quality_figures
 from sbgrasp.trials.protocol import Protocol
 from sbgrasp.trials.runner import RunOptions, run_trials
@@ -22,6 +23,10 @@ def test_mcnemar_one_sided():
     assert mcnemar_one_sided(0, 0) == 1.0
     assert mcnemar_one_sided(5, 0) == pytest.approx(1 / 32)
     assert mcnemar_one_sided(0, 5) == 1.0
+    # mid-p: the observed split at half weight
+    assert mcnemar_midp_one_sided(0, 0) == 1.0
+    assert mcnemar_midp_one_sided(5, 0) == pytest.approx(0.5 / 32)
+    assert mcnemar_midp_one_sided(0, 5) == pytest.approx(1 - 0.5 / 32)
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +118,7 @@ def test_update_new_quality_takes_the_run_quality_and_still_merges_speed(tmp_pat
 
 
 def test_sign_flip_p():
-    from sbgrasp.bench.check import sign_flip_p
+    from sbgrasp.trials.stats import sign_flip_p
 
     assert sign_flip_p([0.0, 0.0]) == 1.0
     assert sign_flip_p([-1.0] * 5) == pytest.approx(1 / 32)
@@ -122,14 +127,16 @@ def test_sign_flip_p():
     assert sign_flip_p([-1.0] * 20) < 1e-3  # Monte Carlo branch
 
 
-def _ap_fig(values, dataset_hash="h"):
-    frames = [{"scene_id": "s", "frame": i, "AP": v, "AP_S": v / 2, "AP_M": v, "AP_L": v} for i, v in enumerate(values)]
+def _ap_fig(values, dataset_hash="h", views=1):
+    """AP figures of ``len(values)`` frames, ``views`` consecutive frames per pile (scene)."""
+    frames = [{"scene_id": f"s{i // views}", "frame": i % views, "AP": v, "AP_S": v / 2, "AP_M": v, "AP_L": v}
+              for i, v in enumerate(values)]
     mean = sum(values) / len(values)
     return {"ap": {"a": {"dataset_hash": dataset_hash, "AP": mean, "AP_S": mean / 2, "AP_M": mean, "AP_L": mean,
                          "per_frame": frames}}}
 
 
-def test_ap_check_pairs_frames():
+def test_ap_check_pairs_piles():
     from sbgrasp.bench.check import check_ap
 
     ref = _ap_fig([20.0, 30.0, 10.0, 40.0, 25.0, 15.0])
@@ -137,7 +144,13 @@ def test_ap_check_pairs_frames():
     worse = _ap_fig([10.0, 20.0, 5.0, 30.0, 15.0, 5.0])
     v = {x.figure: x for x in check_ap(ref, worse, 0.05)}
     assert v["a.AP"].verdict == "FAIL" and v["a.AP_S"].verdict == "FAIL"
-    assert v["a.AP"].p_value == pytest.approx(1 / 64)
+    assert v["a.AP"].p_value == pytest.approx(0.5 / 64)   # 6 piles, every one worse: mid-p
+    # the same frames as 3 piles of 2 views: 3 units, so the same drop is not resolved
+    ref3, worse3 = (_ap_fig([20.0, 30.0, 10.0, 40.0, 25.0, 15.0], views=2),
+                    _ap_fig([10.0, 20.0, 5.0, 30.0, 15.0, 5.0], views=2))
+    v3 = {x.figure: x for x in check_ap(ref3, worse3, 0.05)}
+    assert v3["a.AP"].p_value == pytest.approx(0.5 / 8) and v3["a.AP"].verdict == "pass"
+    assert "3 piles (6 frames)" in v3["a.AP"].note
     mixed = _ap_fig([10.0, 40.0, 5.0, 45.0, 25.0, 15.0])
     assert check_ap(ref, mixed, 0.05)[0].verdict == "pass"
     other = _ap_fig([20.0, 30.0, 10.0, 40.0, 25.0, 15.0], dataset_hash="other")

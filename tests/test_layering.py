@@ -39,6 +39,8 @@ Layers, bottom to top; a sub-package may import only what ``ALLOWED`` lists for 
 ``training``            data, detectors, nn, envs, sbgrasp (registers the envs), grasp, _version
 ``bench``               trials, evaluation, data, detectors, envs, sim, assets, catalogue,
                         sbgrasp, grasp, paths, _version
+``experiments``         trials, evaluation, data, catalogue, paths (the results tables: specs,
+                        runs, rendering)
 ``cli``                 the sub-packages' ``commands`` modules (``*/commands.py``),
                         cli_support, _version
 ``sbgrasp`` (root)      envs (registers the gymnasium ids), _version
@@ -94,7 +96,8 @@ ALLOWED: dict[str, set[str]] = {
     "training": {"data", "detectors", "nn", "envs", "sbgrasp", "grasp", "_version"} | _CORE | _CLI_SUPPORT,
     "bench": {"trials", "evaluation", "data", "detectors", "envs", "sim", "assets", "catalogue", "sbgrasp",
               "grasp", "paths", "_version"} | _CORE | _CLI_SUPPORT,
-    "cli": {"assets", "trials", "data", "evaluation", "training", "bench", "_version"} | _CLI_SUPPORT,
+    "experiments": {"trials", "evaluation", "data", "catalogue", "paths"} | _CORE | _CLI_SUPPORT,
+    "cli": {"assets", "trials", "data", "evaluation", "training", "bench", "experiments", "_version"} | _CLI_SUPPORT,
     "sbgrasp": {"envs", "_version"},
 }
 

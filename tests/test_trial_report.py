@@ -69,7 +69,11 @@ def test_compare_isolated_mcnemar_on_first_attempts(tmp_path):
     t = r["tests"]["first_attempt_sr"]
     b_disc, c_disc = int(np.sum(fa & ~fb)), int(np.sum(~fa & fb))
     assert (t["a_only_success"], t["b_only_success"]) == (b_disc, c_disc)
-    assert t["p"] == pytest.approx(st.binomtest(b_disc, b_disc + c_disc, 0.5).pvalue)
+    exact = st.binomtest(b_disc, b_disc + c_disc, 0.5).pvalue
+    assert t["p_exact"] == pytest.approx(exact)
+    at = st.binom.pmf(c_disc, b_disc + c_disc, 0.5)
+    assert t["p"] == pytest.approx(min(1.0, exact - at))   # mid-p: the observed split at half weight
+    assert "mid-p McNemar" in t["test"]
     assert t["diff"] == pytest.approx(fb.mean() - fa.mean())
     assert t["ci95"][0] <= t["diff"] <= t["ci95"][1]
     sr = r["tests"]["sr"]
@@ -125,7 +129,7 @@ def test_compare_pairs_by_index_and_seed(tmp_path):
     assert r["tests"]["first_attempt_sr"]["a_only_success"] == 4
 
 
-def test_compare_clutter_paired_bootstrap(tmp_path):
+def test_compare_clutter_scene_permutation(tmp_path):
     a = write_synthetic_run(tmp_path / "a", kind="clutter", n_trials=15, detector="baseline", p_success=0.55)
     b = write_synthetic_run(tmp_path / "b", kind="clutter", n_trials=15, detector="full", p_success=0.9, n_errors=1)
     r = compare_runs(a, b, quiet=True)
@@ -138,7 +142,10 @@ def test_compare_clutter_paired_bootstrap(tmp_path):
         assert t["ci95"][0] <= t["diff"] <= t["ci95"][1] and 0.0 <= t["p"] <= 1.0
     assert r["tests"]["scr"]["diff"] > 0 and r["a"]["scr"] is not None
     table = format_comparison(r)
-    assert "SCR" in table and "paired bootstrap over scenes" in table
+    assert "SCR" in table and "permutation" in table and "over scenes" in table
+    for key in ("sr", "scr"):   # 14 scenes: every one of the 2^14 swap patterns, no Monte Carlo error
+        assert r["tests"][key]["method"] == "exact" and r["tests"][key]["n_patterns"] == 2 ** 14
+        assert r["tests"][key]["resolvable_80"] > 0
 
     out = write_comparison_report(r, tmp_path / "cmp.md")
     md = out.read_text()

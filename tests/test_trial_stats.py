@@ -11,6 +11,7 @@ from scipy import stats as st
 from sbgrasp.trials.stats import (
     bootstrap_ratio_ci,
     mcnemar_exact,
+    mcnemar_midp,
     mcnemar_power,
     paired_bootstrap,
     paired_bootstrap_ratio,
@@ -282,12 +283,17 @@ def test_mcnemar_power_matches_simulation():
         u = rng.random((reps, n))
         a = u < p_a if coupling == "nested" else rng.random((reps, n)) < p_a
         b = u < p_b
-        rejected = [mcnemar_exact(int((ai & ~bi).sum()), int((bi & ~ai).sum())) < 0.05 for ai, bi in zip(a, b)]
-        assert abs(np.mean(rejected) - mcnemar_power(p_a, p_b, n, coupling=coupling)) < 0.03
+        for test, fn in (("exact", mcnemar_exact), ("midp", mcnemar_midp)):
+            rejected = [fn(int((ai & ~bi).sum()), int((bi & ~ai).sum())) < 0.05 for ai, bi in zip(a, b)]
+            assert abs(np.mean(rejected) - mcnemar_power(p_a, p_b, n, coupling=coupling, test=test)) < 0.03
 
 
 def test_mcnemar_power_level_bounds_and_errors():
-    assert mcnemar_power(0.8, 0.8, 108) <= 0.05          # the exact test keeps its level
+    assert mcnemar_power(0.8, 0.8, 108, test="exact") <= 0.05          # the exact test keeps its level
+    assert 0.03 < mcnemar_power(0.8, 0.8, 108) <= 0.06                  # mid-p: close to it
+    assert mcnemar_power(0.7, 0.85, 60) > mcnemar_power(0.7, 0.85, 60, test="exact")
+    with pytest.raises(ValueError, match="test must"):
+        mcnemar_power(0.5, 0.6, 10, test="asymptotic")
     assert mcnemar_power(0.8, 0.8, 108, coupling="nested") == 0.0
     powers = [mcnemar_power(0.7, 0.7 + d, 108) for d in (0.05, 0.10, 0.15, 0.20)]
     assert powers == sorted(powers) and powers[-1] > 0.9
@@ -299,3 +305,21 @@ def test_mcnemar_power_level_bounds_and_errors():
         mcnemar_power(0.95, 1.05, 10)
     with pytest.raises(ValueError, match="n must"):
         mcnemar_power(0.5, 0.6, 0)
+
+
+def test_mcnemar_midp_and_its_interval_agree():
+    """The mid-p interval excludes 0 exactly when the two-sided mid-p is below 0.05."""
+    from sbgrasp.trials.stats import mcnemar_midp_ci
+
+    assert mcnemar_midp(0, 0) == 1.0 and mcnemar_midp(5, 5) == 1.0
+    assert mcnemar_midp(0, 5) == pytest.approx(2 * 0.5 / 32)
+    assert mcnemar_midp(3, 12) < mcnemar_exact(3, 12)
+    for b in range(0, 14):
+        for c in range(0, 14):
+            if b + c == 0:
+                continue
+            lo, hi = mcnemar_midp_ci(b, c, 100)
+            assert lo <= (c - b) / 100 <= hi
+            p = mcnemar_midp(b, c)
+            if abs(p - 0.05) > 1e-6:
+                assert (lo > 0 or hi < 0) == (p < 0.05), (b, c, p, lo, hi)

@@ -1,12 +1,13 @@
 """Regression check: measured figures against a stored reference.
 
 Quality: a drop in SR or SCR fails only when it is statistically significant at the suite's
-sample size: isolated SR is paired trial by trial (same seeds) with a one-sided exact McNemar
+sample size: isolated SR is paired trial by trial (same seeds) with a one-sided mid-p McNemar
 test; clutter SR and SCR are paired scene by scene (same seeds) with the one paired per-scene
-test used everywhere (``sbgrasp compare``, the Table 3 scripts): a paired bootstrap of the pooled
-ratio over scenes, here its one-sided p-value (attempts of one scene are not independent, so
-pooled tests such as Fisher's overstate the evidence); AP, AP_S, AP_M and AP_L
-are paired frame by frame (same test frames) with a one-sided sign-flip permutation test. The
+test used everywhere (``sbgrasp compare``, the results tables): the scene-swap permutation test
+of the pooled ratio (:func:`sbgrasp.trials.stats.paired_permutation_test`), here one-sided
+(attempts of one scene are not independent, so pooled tests such as Fisher's overstate the
+evidence); AP, AP_S, AP_M and AP_L are paired pile by pile (the mean over a test pile's views:
+views of one pile are not independent) with the same permutation test, one-sided. The
 suite's p-values are adjusted together with Holm's method, so the chance that an unchanged
 detector fails any test of the suite stays below ``alpha`` (the ``ci`` suite runs about 30).
 Speed: each probe's time is divided by the reference workload timed in the same run; it fails
@@ -20,12 +21,17 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from sbgrasp.trials.stats import (
+    cluster_means,
     holm_adjust,
-    mcnemar_one_sided,
-    paired_bootstrap_ratio,
-    sign_flip_p,
+    mcnemar_midp_one_sided,
+    paired_permutation_test,
     two_proportion_test,
 )
+
+
+def _one_sided_drop(num_r, den_r, num_n, den_n) -> float:
+    """One-sided p of "the new run's pooled ratio is lower" (paired units, permutation test)."""
+    return paired_permutation_test(num_r, den_r, num_n, den_n, alternative="less", interval=False).p
 
 
 @dataclass
@@ -71,17 +77,16 @@ def check_quality(ref: dict, new: dict, alpha: float) -> list[Verdict]:
         paired = _paired_isolated(rq, nq) if rq.get("kind") == "isolated" else None
         if paired is not None and all(t["attempts"] <= 1 for t in rq["per_trial"] + nq["per_trial"]):
             b, c, npairs = paired
-            p = mcnemar_one_sided(b, c)
-            note = f"paired on {npairs} trials: {b} lost, {c} gained (exact McNemar, one-sided)"
+            p = mcnemar_midp_one_sided(b, c)
+            note = f"paired on {npairs} trials: {b} lost, {c} gained (mid-p McNemar, one-sided)"
         else:
             scenes = _paired_scenes(rq, nq)
             if scenes is not None:
                 r, n = scenes
-                p = paired_bootstrap_ratio([t["successes"] for t in r], [t["attempts"] for t in r],
-                                           [t["successes"] for t in n], [t["attempts"] for t in n],
-                                           alternative="less")[3]
+                p = _one_sided_drop([t["successes"] for t in r], [t["attempts"] for t in r],
+                                    [t["successes"] for t in n], [t["attempts"] for t in n])
                 note = (f"{nq['successes']}/{nq['attempts']} vs {rq['successes']}/{rq['attempts']}, paired on "
-                        f"{len(r)} scenes (paired bootstrap over scenes, one-sided)")
+                        f"{len(r)} scenes (scene-swap permutation, one-sided)")
             else:  # no common scenes (a reference from another protocol): unpaired, pooled
                 p = two_proportion_test(rq["successes"], rq["attempts"], nq["successes"], nq["attempts"], "less")
                 note = f"{nq['successes']}/{nq['attempts']} vs {rq['successes']}/{rq['attempts']} (unpaired Fisher, one-sided)"
@@ -90,9 +95,9 @@ def check_quality(ref: dict, new: dict, alpha: float) -> list[Verdict]:
             scenes = _paired_scenes(rq, nq)
             if scenes is not None:
                 r, n = scenes
-                p = paired_bootstrap_ratio([t["removed"] for t in r], [t["placed"] for t in r],
-                                           [t["removed"] for t in n], [t["placed"] for t in n], alternative="less")[3]
-                how = f"paired on {len(r)} scenes (paired bootstrap over scenes, one-sided)"
+                p = _one_sided_drop([t["removed"] for t in r], [t["placed"] for t in r],
+                                    [t["removed"] for t in n], [t["placed"] for t in n])
+                how = f"paired on {len(r)} scenes (scene-swap permutation, one-sided)"
             else:
                 p = two_proportion_test(rq["objects_removed"], rq["objects_placed"], nq.get("objects_removed", 0),
                                         nq.get("objects_placed", 0), "less")
@@ -126,14 +131,18 @@ def check_ap(ref: dict, new: dict, alpha: float) -> list[Verdict]:
                                f"{ra.get('dataset_hash')}): not comparable; update the reference"))
             continue
         keys = sorted(rf)
+        piles = [k[0] for k in keys]
         for fig in AP_FIGURES:
             if ra.get(fig) is None:
                 continue
-            diffs = [nf[k].get(fig, 0.0) - rf[k].get(fig, 0.0) for k in keys]
-            p = sign_flip_p(diffs)
-            worse = sum(x < 0 for x in diffs)
-            better = sum(x > 0 for x in diffs)
-            note = f"paired on {len(keys)} frames: {worse} worse, {better} better (sign-flip, one-sided)"
+            ids, ref_piles = cluster_means([rf[k].get(fig, 0.0) for k in keys], piles)
+            _, new_piles = cluster_means([nf[k].get(fig, 0.0) for k in keys], piles)
+            ones = [1.0] * len(ids)
+            p = paired_permutation_test(ref_piles, ones, new_piles, ones, alternative="less", interval=False).p
+            worse = int(sum(new_piles < ref_piles))
+            better = int(sum(new_piles > ref_piles))
+            note = (f"paired on {len(ids)} piles ({len(keys)} frames): {worse} worse, {better} better "
+                    "(pile-swap permutation, one-sided)")
             out.append(_verdict(f"{aid}.{fig}", ra[fig], na.get(fig), p, alpha, note))
     for aid in sorted(set(new.get("ap", {})) - set(ref.get("ap", {}))):
         out.append(Verdict(f"{aid}.AP", None, new["ap"][aid].get("AP"), None, None, "new", "no reference yet"))

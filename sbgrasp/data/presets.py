@@ -8,12 +8,16 @@
   640x360 frames, ``d435`` noise. Budget: under an hour on 2 cores (labels under 30 min).
 * ``ci`` -- the regression suite's AP test set (``benchmarks/suites/ci.json``): 4 seen
   objects of the shipped weights' training library (2 small, 1 medium, 1 large), 2 similar
-  (dice_v1, mug_v1) and 2 novel (apple, key), no training scenes, 4 / 2 / 2 test scenes x 2 views, 128 labelled points per
-  object (the shipped dataset's labels), 640x360 frames, ``d435`` noise. About 2 minutes on
-  2 cores from nothing, seconds with the label cache.
+  (dice_v1, mug_v1) and 2 novel (apple, key), no training scenes, 8 / 4 / 4 test piles x 1 view
+  (16 piles: the AP check pairs piles, and views of one pile are not independent), 128
+  labelled points per object (the shipped dataset's labels), 640x360 frames, ``d435`` noise.
+  About 2 minutes on 2 cores from nothing, seconds with the label cache.
 * ``large`` -- ``default`` with 160 training scenes (1280 training frames, 4x ``default``'s;
   the validation curves of the ``default``-trained models flatten after 5 epochs); the same
   labels (cached) and test splits' size. About 15 minutes on 2 cores with the label cache.
+* ``ap_test`` -- the sealed AP test set (experiments/table3_test.json): ``default``'s objects,
+  labels (cached) and test-split size (8 piles x 4 views per split), no training scenes, and a
+  seed (61001) no training, tuning or choice has seen. Nothing is chosen on it.
 * ``paper`` -- GraspNet-1Billion's scale: 100 training scenes and 30 test scenes per
   split, 256 views each, 512 points per object, 1280x720 frames (days on 2 cores).
 """
@@ -23,7 +27,7 @@ from __future__ import annotations
 from sbgrasp.data.annotate import AnnotationConfig
 from sbgrasp.data.generate import DatasetConfig, ViewConfig
 
-PRESETS = ("tiny", "ci", "default", "large", "paper")
+PRESETS = ("tiny", "ci", "default", "large", "ap_test", "paper")
 
 
 def preset(name: str) -> DatasetConfig:
@@ -44,8 +48,8 @@ def preset(name: str) -> DatasetConfig:
             annotation=AnnotationConfig(num_points=128, candidate_points=4000),
             object_names={"seen": ["banana", "baseball", "dice", "large_marker"],
                           "similar": ["dice_v1", "mug_v1"], "novel": ["apple", "key"]},
-            scenes={"train": 0, "test_seen": 4, "test_similar": 2, "test_novel": 2},
-            views=(1, 2), objects_per_scene=(4, 6), settle_max_s=1.5, image_scale=0.5,
+            scenes={"train": 0, "test_seen": 8, "test_similar": 4, "test_novel": 4},
+            views=(1, 1), objects_per_scene=(4, 6), settle_max_s=1.5, image_scale=0.5,
         )
     if name == "default":
         return DatasetConfig(
@@ -59,6 +63,10 @@ def preset(name: str) -> DatasetConfig:
         return preset("default").replace(
             name="large", seed=2025,
             scenes={"train": 160, "test_seen": 8, "test_similar": 8, "test_novel": 8})
+    if name == "ap_test":
+        return preset("default").replace(
+            name="ap_test", seed=61001,
+            scenes={"train": 0, "test_seen": 8, "test_similar": 8, "test_novel": 8})
     if name == "paper":
         return DatasetConfig(
             name="paper", seed=2022,

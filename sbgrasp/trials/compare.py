@@ -4,10 +4,14 @@ Trials are paired by trial index *and* seed: the same index with another seed
 is a different scene and is not paired. Only trials with status "done" in both
 runs are paired. Differences are ``B - A``.
 
-- isolated: exact McNemar test on per-trial success of the first attempt, the
-  first-attempt SR difference, and the pooled SR difference (successes /
-  attempts over the paired trials) with a paired bootstrap interval;
-- clutter: paired bootstrap over scenes of pooled SR and SCR.
+- isolated: mid-p McNemar test on per-trial success of the first attempt (the exact
+  conditional p beside it), the first-attempt SR difference with the interval that goes with
+  the test, and the pooled SR difference (successes / attempts over the paired trials) by the
+  paired permutation test over trials;
+- clutter: the paired scene-swap permutation test of pooled SR and SCR
+  (:func:`sbgrasp.trials.stats.paired_permutation_test`: exact up to 16 scenes, else Monte
+  Carlo, seeded, its error stated), with the test-inversion interval.
+Every test states the smallest difference its pairs resolve at 80 % power.
 
 Warnings (returned in ``result["warnings"]`` and printed to stderr) flag
 anything that makes the runs not comparable: a different protocol (any key),
@@ -24,10 +28,16 @@ import sys
 from sbgrasp.core.numerics import numerics_mismatch
 from sbgrasp.trials.formatting import TEST_LABELS, diff_ci, p_value, pct, short
 from sbgrasp.trials.results import RunData, RunFormatError, json_safe, load_run
-from sbgrasp.trials.stats import mcnemar_exact, mcnemar_exact_ci, mcnemar_resolvable, paired_bootstrap_ratio
+from sbgrasp.trials.stats import (
+    mcnemar_exact,
+    mcnemar_midp,
+    mcnemar_midp_ci,
+    mcnemar_resolvable,
+    paired_permutation_test,
+)
 from sbgrasp.trials.summary import summarize, trial_units
 
-N_BOOT = 10000
+N_PATTERNS = 20000   # Monte Carlo swap patterns of the permutation test (above 16 units)
 SEED = 0
 _MAX_LISTED = 8
 
@@ -71,13 +81,11 @@ def _protocol_for_pairing(d: dict | None) -> dict:
     defaults, less :data:`PROTOCOL_METADATA` (a description does not change a trial)."""
     if not isinstance(d, dict):
         return d or {}
-    from sbgrasp.trials.protocol import Protocol, ProtocolError
+    from sbgrasp.trials.protocol import KINDS, Protocol
 
-    try:
-        d = Protocol.from_dict(d, check_settings=False).to_dict()
-    except (ProtocolError, TypeError, ValueError):
-        d = dict(d)
-    return {k: v for k, v in d.items() if k not in PROTOCOL_METADATA}
+    defaults = Protocol(name="defaults", kind=d.get("kind") if d.get("kind") in KINDS else KINDS[0]).to_dict()
+    merged = {**{k: v for k, v in defaults.items() if k not in ("name", "kind")}, **d}
+    return {k: v for k, v in merged.items() if k not in PROTOCOL_METADATA}
 
 
 def dict_differences(a: dict | None, b: dict | None, prefix: str = "") -> list[tuple[str, object, object]]:
@@ -112,7 +120,7 @@ def _run_figures(summary: dict) -> dict:
 
 
 def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
-                   n_boot: int = N_BOOT, seed: int = SEED) -> dict:
+                   n_patterns: int = N_PATTERNS, seed: int = SEED) -> dict:
     """:func:`compare_runs` on already loaded runs."""
     warnings_: list[str] = []
     notes: list[str] = []
@@ -180,7 +188,7 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
         "warnings": warnings_,
         "notes": notes,
         "tests": {},
-        "bootstrap": {"n_boot": n_boot, "seed": seed},
+        "permutation": {"n_patterns": n_patterns, "seed": seed},
     }
 
     if pairs:
@@ -190,25 +198,26 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
         nb = [ub["attempts"] for _, ub in pairs]
         tests = result["tests"]
         if sum(na) and sum(nb):
-            diff, lo, hi, p = paired_bootstrap_ratio(sa, na, sb, nb, n_boot=n_boot, seed=seed)
-            tests["sr"] = {"a": sum(sa) / sum(na), "b": sum(sb) / sum(nb), "diff": diff, "ci95": [lo, hi],
-                           "p": p, "test": "paired bootstrap over trials" if kind == "isolated"
-                           else "paired bootstrap over scenes",
+            perm = paired_permutation_test(sa, na, sb, nb, n_resamples=n_patterns, seed=seed).to_dict()
+            perm["test"] += " over trials" if kind == "isolated" else " over scenes"
+            tests["sr"] = {"a": sum(sa) / sum(na), "b": sum(sb) / sum(nb), **perm,
                            "a_counts": [sum(sa), sum(na)], "b_counts": [sum(sb), sum(nb)]}
         if kind == "isolated":
             fa = [1.0 if ua["first_success"] else 0.0 for ua, _ in pairs]
             fb = [1.0 if ub["first_success"] else 0.0 for _, ub in pairs]
             b_disc = sum(1 for x, y in zip(fa, fb) if x and not y)
             c_disc = sum(1 for x, y in zip(fa, fb) if y and not x)
-            lo, hi = mcnemar_exact_ci(b_disc, c_disc, len(fa))
+            lo, hi = mcnemar_midp_ci(b_disc, c_disc, len(fa))
             tests["first_attempt_sr"] = {
                 "a": sum(fa) / len(fa), "b": sum(fb) / len(fb), "diff": (c_disc - b_disc) / len(fa), "ci95": [lo, hi],
-                "p": mcnemar_exact(b_disc, c_disc), "test": "exact McNemar (CI: exact, conditional on the discordant pairs)",
+                "p": mcnemar_midp(b_disc, c_disc), "p_exact": mcnemar_exact(b_disc, c_disc),
+                "test": "mid-p McNemar (CI: mid-p, conditional on the discordant pairs)",
                 "a_only_success": b_disc, "b_only_success": c_disc,
                 "both_success": sum(1 for x, y in zip(fa, fb) if x and y),
                 "both_fail": sum(1 for x, y in zip(fa, fb) if not x and not y),
                 # what these n pairs can see: the smallest B - A resolved with 80 % power from A's rate
                 "resolvable_80": mcnemar_resolvable(sum(fa) / len(fa), len(fa)),
+                "n_units": len(fa),
             }
         elif kind == "clutter":
             ra = [ua["objects_removed"] for ua, _ in pairs]
@@ -219,12 +228,13 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
                 warnings_.append("paired scenes have different numbers of objects placed in A and B "
                                  "(scene generation depends on the detector?)")
             if sum(pa) and sum(pb):
-                diff, lo, hi, p = paired_bootstrap_ratio(ra, pa, rb, pb, n_boot=n_boot, seed=seed)
-                tests["scr"] = {"a": sum(ra) / sum(pa), "b": sum(rb) / sum(pb), "diff": diff, "ci95": [lo, hi],
-                                "p": p, "test": "paired bootstrap over scenes",
+                perm = paired_permutation_test(ra, pa, rb, pb, n_resamples=n_patterns, seed=seed).to_dict()
+                perm["test"] += " over scenes"
+                tests["scr"] = {"a": sum(ra) / sum(pa), "b": sum(rb) / sum(pb), **perm,
                                 "a_counts": [sum(ra), sum(pa)], "b_counts": [sum(rb), sum(pb)]}
         if len(pairs) < 10:
-            notes.append(f"only {len(pairs)} pairs: bootstrap intervals and p-values are unreliable this small")
+            notes.append(f"only {len(pairs)} pairs: no test resolves less than a large difference this small "
+                         "(see the resolvable row)")
 
     if not quiet:
         for w in warnings_:
@@ -233,7 +243,7 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
 
 
 def compare_runs(dir_a: str | os.PathLike, dir_b: str | os.PathLike, *, quiet: bool = False,
-                 n_boot: int = N_BOOT, seed: int = SEED) -> dict:
+                 n_patterns: int = N_PATTERNS, seed: int = SEED) -> dict:
     """Compare run B against run A (differences are B - A); see the module docstring.
 
     Returns a dict with: kind, a / b (each run's own figures: SR with CI, SCR, ...),
@@ -244,7 +254,7 @@ def compare_runs(dir_a: str | os.PathLike, dir_b: str | os.PathLike, *, quiet: b
     """
     run_a = load_run(dir_a)
     run_b = load_run(dir_b)
-    return compare_loaded(run_a, run_b, quiet=quiet, n_boot=n_boot, seed=seed)
+    return compare_loaded(run_a, run_b, quiet=quiet, n_patterns=n_patterns, seed=seed)
 
 
 # --------------------------------------------------------------------------- formatting
@@ -293,17 +303,22 @@ def format_comparison(result: dict) -> str:
         t = result.get("tests", {}).get(key)
         if not t:
             continue
+        test = t["test"] + (f", exact p {p_value(t['p_exact'])}" if "p_exact" in t else "") + (
+            f", Monte Carlo error of p {t['p_mc_se']:.4f}" if t.get("p_mc_se") else "")
         rows2.append((TEST_LABELS[key], _pct(t["a"]), _pct(t["b"]), diff_ci(t["diff"], t["ci95"]),
-                      p_value(t["p"]), t["test"]))
+                      p_value(t["p"]), test))
         if key == "first_attempt_sr":
             rows2.append(("  discordant", f"A only {t['a_only_success']}", f"B only {t['b_only_success']}",
                           f"both ok {t['both_success']}, both fail {t['both_fail']}", "", ""))
-            res = t.get("resolvable_80")
-            if res:
-                show = " / ".join(f"{sign}{100 * res[k]:.1f}" if res[k] is not None else f"{sign}none"
-                                  for k, sign in (("up", "+"), ("down", "-")))
-                rows2.append(("  resolvable", "", "", f"{show} pp",
-                              "", "80 % power at p < 0.05 from A's rate, independent outcomes"))
+        res = t.get("resolvable_80")
+        if isinstance(res, dict):
+            show = " / ".join(f"{sign}{100 * res[k]:.1f}" if res[k] is not None else f"{sign}none"
+                              for k, sign in (("up", "+"), ("down", "-")))
+            rows2.append(("  resolvable", "", "", f"{show} pp",
+                          "", "80 % power at p < 0.05 from A's rate, independent outcomes"))
+        elif isinstance(res, (int, float)):
+            rows2.append(("  resolvable", "", "", f"+-{100 * res:.1f} pp", "",
+                          "80 % power at p < 0.05 (normal approximation to the swap distribution)"))
     lines.append(table1)
     lines.append("")
     if len(rows2) > 1:

@@ -2,9 +2,10 @@
 
 scipy provides what it has (Wilson interval and exact binomial / McNemar tests through
 ``binomtest``, Fisher's test, sign-flip permutation tests through ``permutation_test``); this
-module adds what it lacks: paired bootstraps of pooled ratios over clusters (scenes; the one
-paired per-scene test of clutter SR / SCR everywhere) and Holm's step-down adjustment.
-A bootstrap interval and its p-value always come from the same resamples (percentile method).
+module adds what it lacks: the paired unit-swap permutation test of a difference of pooled
+ratios (:func:`paired_permutation_test`: the one paired test of clutter SR / SCR over scenes and
+of AP over piles, everywhere), its test-inversion interval, and Holm's step-down adjustment.
+A permutation interval and its p-value always come from the same sign patterns.
 
 Conventions: a *difference* is always ``B - A`` (B is the run being judged
 against A, e.g. the full detector against the baseline). Bootstrap functions
@@ -16,6 +17,7 @@ milliseconds).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from statistics import NormalDist
 from typing import Callable
 
@@ -31,11 +33,17 @@ __all__ = [
     "bootstrap_ratio_ci",
     "two_proportion_test",
     "mcnemar_one_sided",
+    "mcnemar_midp",
+    "mcnemar_midp_one_sided",
+    "mcnemar_midp_ci",
     "mcnemar_exact_ci",
     "mcnemar_power",
     "mcnemar_resolvable",
     "sign_flip_p",
     "holm_adjust",
+    "PermutationResult",
+    "paired_permutation_test",
+    "cluster_means",
 ]
 
 
@@ -86,6 +94,71 @@ def mcnemar_exact(b: int, c: int) -> float:
     return float(binomtest(b, b + c, 0.5).pvalue)
 
 
+def _midp_tails(c: int, d: int, pi: float) -> tuple[float, float]:
+    """Mid-p tails of X ~ Binomial(d, pi) at c: ``(P(X < c) + P(X = c) / 2, P(X > c) + P(X = c) / 2)``."""
+    from scipy.stats import binom
+
+    at = float(binom.pmf(c, d, pi))
+    return float(binom.cdf(c - 1, d, pi)) + 0.5 * at, float(binom.sf(c, d, pi)) + 0.5 * at
+
+
+def mcnemar_midp(b: int, c: int) -> float:
+    """Two-sided mid-p McNemar test: the exact conditional test with the observed split counted at
+    half weight, ``2 * min(P(X < c) + P(X = c)/2, P(X > c) + P(X = c)/2)``, X ~ Binomial(b + c, 1/2).
+    The exact test (:func:`mcnemar_exact`) rejects in far fewer than alpha of null comparisons at
+    the few discordant pairs grasp trials have (2.8 % at alpha 0.05 in
+    ``benchmarks/bench_calibration.py``); the mid-p test keeps close to alpha and is the one
+    Fagerland, Lydersen and Laake (BMC Med. Res. Methodol. 13:91, 2013) recommend.
+    ``b + c == 0`` gives 1.0."""
+    b, c = int(b), int(c)
+    if b < 0 or c < 0:
+        raise ValueError(f"discordant counts must be >= 0, got b={b}, c={c}")
+    if b + c == 0:
+        return 1.0
+    lo, hi = _midp_tails(c, b + c, 0.5)
+    return float(min(1.0, 2.0 * min(lo, hi)))
+
+
+def mcnemar_midp_one_sided(b: int, c: int) -> float:
+    """One-sided mid-p McNemar, H1 "B is worse": ``P(X > b) + P(X = b)/2``, X ~ Binomial(b + c, 1/2)
+    the losses of B (``b``: A succeeded, B failed). 1.0 without discordant pairs."""
+    b, c = int(b), int(c)
+    if b < 0 or c < 0:
+        raise ValueError(f"discordant counts must be >= 0, got b={b}, c={c}")
+    if b + c == 0:
+        return 1.0
+    return float(min(1.0, _midp_tails(b, b + c, 0.5)[1]))
+
+
+def mcnemar_midp_ci(b: int, c: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Interval for the paired difference (B - A) that goes with :func:`mcnemar_midp`: the mid-p
+    interval of ``pi = c / (b + c)`` (each tail of the mid-p test at ``(1 - confidence) / 2``),
+    mapped to ``(b + c) / n * (2 pi - 1)``. It excludes 0 exactly when the two-sided mid-p is below
+    ``1 - confidence``. No discordant pairs: (0, 0)."""
+    b, c, n = int(b), int(c), int(n)
+    if b + c == 0 or n == 0:
+        return (0.0, 0.0)
+    half = (1.0 - confidence) / 2.0
+    d = b + c
+
+    def solve(tail: int) -> float:      # the pi where that mid-p tail equals `half` (monotone in pi)
+        lo, hi = 0.0, 1.0
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            value = _midp_tails(c, d, mid)[tail]
+            # the upper tail P(X > c) rises with pi, the lower P(X < c) falls
+            if (value < half) == (tail == 1):
+                lo = mid
+            else:
+                hi = mid
+        return 0.5 * (lo + hi)
+
+    pi_lo = 0.0 if c == 0 else solve(1)
+    pi_hi = 1.0 if c == d else solve(0)
+    scale = d / n
+    return (scale * (2.0 * pi_lo - 1.0), scale * (2.0 * pi_hi - 1.0))
+
+
 def mcnemar_exact_ci(b: int, c: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
     """Interval for the paired difference of success rates (B - A) that goes with :func:`mcnemar_exact`:
     conditional on the ``b + c`` discordant pairs of ``n`` pairs, the exact (Clopper-Pearson)
@@ -102,16 +175,19 @@ def mcnemar_exact_ci(b: int, c: int, n: int, confidence: float = 0.95) -> tuple[
 
 
 def mcnemar_power(p_a: float, p_b: float, n: int, alpha: float = 0.05,
-                  coupling: str = "independent") -> float:
+                  coupling: str = "independent", test: str = "midp") -> float:
     """Probability that the two-sided exact McNemar test (:func:`mcnemar_exact`) rejects at ``alpha``
     when A and B succeed with probabilities ``p_a`` / ``p_b`` on ``n`` paired trials. Exact: the
     number of discordant pairs is ``Binomial(n, q)`` and, given it, the pairs that favour B are
     binomial too. ``coupling`` sets how the two outcomes of a pair go together, which the rates
     alone do not fix: ``"independent"`` (most discordant pairs, the lower bound of the power for
     positively correlated detectors) or ``"nested"`` (one detector succeeds wherever the other
-    does: fewest discordant pairs, the upper bound)."""
+    does: fewest discordant pairs, the upper bound). ``test``: ``"midp"`` (:func:`mcnemar_midp`,
+    the shipped test) or ``"exact"`` (:func:`mcnemar_exact`)."""
     from scipy.stats import binom
 
+    if test not in ("midp", "exact"):
+        raise ValueError(f"test must be 'midp' or 'exact', got {test!r}")
     if not (0.0 <= p_a <= 1.0 and 0.0 <= p_b <= 1.0):
         raise ValueError(f"success probabilities must lie in [0, 1], got {p_a}, {p_b}")
     if int(n) < 1:
@@ -131,13 +207,17 @@ def mcnemar_power(p_a: float, p_b: float, n: int, alpha: float = 0.05,
     # largest c of 2 * P(X <= c) < alpha, X ~ Binomial(d, 1/2) (-1: no split of d pairs rejects)
     k = binom.ppf(alpha / 2.0, d, 0.5).astype(np.int64) - 1
     k = np.where(binom.cdf(k + 1, d, 0.5) < alpha / 2.0, k + 1, k)   # guard ppf's float edge
+    if test == "midp":  # the largest c with P(X < c) + P(X = c) / 2 < alpha / 2 (X <= d / 2)
+        k = k + 1
+        midp = binom.cdf(k - 1, d, 0.5) + 0.5 * binom.pmf(k, d, 0.5)
+        k = np.where((midp < alpha / 2.0) & (k < d / 2.0), k, k - 1)
     r = b_only / q
     reject = np.where(k >= 0, binom.cdf(k, d, r) + binom.sf(d - k - 1, d, r), 0.0)
     return float(np.sum(binom.pmf(d, n, q) * reject))
 
 
 def mcnemar_resolvable(p_a: float, n: int, power: float = 0.8, alpha: float = 0.05,
-                       coupling: str = "independent", tol: float = 0.0025) -> dict:
+                       coupling: str = "independent", tol: float = 0.0025, test: str = "midp") -> dict:
     """The smallest differences of success rate that ``n`` paired trials resolve with probability
     ``power`` (:func:`mcnemar_power`, exact McNemar at ``alpha``) from a reference rate ``p_a``:
     ``{"up": d or None, "down": d or None}`` for B better / worse by ``d`` (a fraction, to within
@@ -147,13 +227,13 @@ def mcnemar_resolvable(p_a: float, n: int, power: float = 0.8, alpha: float = 0.
     out = {}
     for name, sign in (("up", 1.0), ("down", -1.0)):
         room = (1.0 - p_a) if sign > 0 else p_a
-        if room <= 0.0 or mcnemar_power(p_a, p_a + sign * room, n, alpha, coupling) < power:
+        if room <= 0.0 or mcnemar_power(p_a, p_a + sign * room, n, alpha, coupling, test) < power:
             out[name] = None
             continue
         lo, hi = 0.0, room             # power(lo) < target <= power(hi); power rises with d
         while hi - lo > tol:
             mid = 0.5 * (lo + hi)
-            if mcnemar_power(p_a, p_a + sign * mid, n, alpha, coupling) >= power:
+            if mcnemar_power(p_a, p_a + sign * mid, n, alpha, coupling, test) >= power:
                 hi = mid
             else:
                 lo = mid
@@ -355,6 +435,142 @@ def bootstrap_ratio_ci(
     idx = _resample_indices(num.size, n_boot, seed)
     lo, hi = _percentile_ci(_ratio_rows(num[idx], den[idx]), confidence)
     return (ratio, lo, hi)
+
+
+@dataclass(frozen=True)
+class PermutationResult:
+    """A :func:`paired_permutation_test`: ``diff`` (B - A of the pooled ratios), two-sided (or
+    one-sided, ``alternative``) ``p``, ``ci`` (test inversion at ``confidence``), ``method``
+    ("exact": every one of the 2^n swap patterns; "monte carlo": ``n_patterns`` seeded random
+    ones, the identity counted, ``p_mc_se`` the Monte Carlo standard error of p), ``n_units``
+    (units with a non-empty denominator in both runs) and ``resolvable`` (the smallest |B - A|
+    found with probability ``power`` at ``alpha``: ``(z_{1-alpha/2} + z_power)`` times the standard
+    deviation of the swap distribution, a normal approximation)."""
+
+    diff: float
+    p: float
+    ci: tuple[float, float]
+    method: str
+    n_patterns: int
+    p_mc_se: float
+    n_units: int
+    resolvable: float
+    confidence: float = 0.95
+    alternative: str = "two-sided"
+
+    def to_dict(self) -> dict:
+        return {"diff": self.diff, "p": self.p, "ci95" if self.confidence == 0.95 else "ci": list(self.ci),
+                "confidence": self.confidence, "test": f"paired unit-swap permutation ({self.method})",
+                "method": self.method, "n_patterns": self.n_patterns, "p_mc_se": self.p_mc_se,
+                "n_units": self.n_units, "resolvable_80": self.resolvable, "alternative": self.alternative}
+
+
+EXACT_MAX_UNITS = 16
+
+
+def _swap_patterns(n: int, n_resamples: int, seed: int, exact_max_units: int) -> tuple[np.ndarray, str]:
+    """Boolean (patterns, n) swap masks: all 2^n when ``n <= exact_max_units`` ("exact"), else the
+    identity and ``n_resamples - 1`` seeded random masks ("monte carlo")."""
+    if n <= exact_max_units:
+        codes = np.arange(2 ** n, dtype=np.int64)[:, None]
+        return ((codes >> np.arange(n, dtype=np.int64)) & 1).astype(bool), "exact"
+    if n_resamples < 2:
+        raise ValueError(f"n_resamples must be >= 2, got {n_resamples}")
+    rng = np.random.default_rng(seed)
+    masks = rng.random((n_resamples - 1, n)) < 0.5
+    return np.vstack([np.zeros((1, n), dtype=bool), masks]), "monte carlo"
+
+
+def paired_permutation_test(num_a, den_a, num_b, den_b, *, n_resamples: int = 20000, seed: int = 0,
+                            confidence: float = 0.95, alternative: str = "two-sided", power: float = 0.8,
+                            exact_max_units: int = EXACT_MAX_UNITS, interval: bool = True) -> PermutationResult:
+    """Paired unit-swap permutation test of ``sum(num_b)/sum(den_b) - sum(num_a)/sum(den_a)``.
+
+    A unit is a scene (clutter SR: successes / attempts; SCR: objects removed / placed), a pile
+    of AP frames (``den`` = 1: the difference of mean pile AP), or a trial. Under H0 the two runs
+    are exchangeable within each unit, so each unit's (A, B) pair is swapped or not with
+    probability 1/2; the p-value is the mid-p share of swap patterns whose statistic is more
+    extreme than the observed one (ties, the identity among them, at half weight: units whose two
+    runs are alike make many ties, which the plain share counts in full and so rejects in fewer
+    than alpha of null comparisons; ``benchmarks/bench_calibration.py``). Exact (all 2^n patterns) up to ``exact_max_units`` units, else
+    Monte Carlo with ``n_resamples`` seeded patterns (the identity counted, so p > 0).
+    The interval inverts the same test: the shifts ``delta`` for which "B - A = delta" (B's
+    numerators less ``delta`` times its denominators) is not rejected at ``1 - confidence``; it
+    excludes 0 exactly when the two-sided p is below ``1 - confidence`` (up to the bisection's
+    1e-4; ``interval=False`` skips it: NaNs). Units with an empty denominator in either run are
+    left out."""
+    if alternative not in ("two-sided", "less", "greater"):
+        raise ValueError(f"alternative must be 'two-sided', 'less' or 'greater', got {alternative!r}")
+    _z(confidence)
+    na, da, nb, db = _as_units(num_a, den_a, num_b, den_b)
+    keep = (da > 0) & (db > 0)
+    na, da, nb, db = na[keep], da[keep], nb[keep], db[keep]
+    n = int(na.size)
+    if n == 0:
+        return PermutationResult(math.nan, 1.0, (math.nan, math.nan), "none", 0, 0.0, 0, math.nan,
+                                 confidence, alternative)
+    masks, method = _swap_patterns(n, n_resamples, seed, exact_max_units)
+    m = masks.shape[0]
+    # pooled denominators per pattern do not depend on the shift
+    den_a_s = np.where(masks, db, da).sum(axis=1)
+    den_b_s = np.where(masks, da, db).sum(axis=1)
+
+    def stats_for(delta: float) -> np.ndarray:
+        nb_d = nb - delta * db
+        a_s = np.where(masks, nb_d, na).sum(axis=1) / den_a_s
+        b_s = np.where(masks, na, nb_d).sum(axis=1) / den_b_s
+        return b_s - a_s
+
+    def p_for(delta: float, alt: str = alternative) -> float:
+        t = stats_for(delta)
+        obs, tol = t[0], 1e-12        # pattern 0 is the identity (no unit swapped), exact or not
+        if alt == "two-sided":
+            t, obs = np.abs(t), abs(obs)
+        elif alt == "less":
+            t, obs = -t, -obs
+        beyond = np.count_nonzero(t > obs + tol)
+        tied = np.count_nonzero(np.abs(t - obs) <= tol)   # the identity among them
+        return float(min(1.0, (beyond + 0.5 * tied) / m))
+
+    diff = float(nb.sum() / db.sum() - na.sum() / da.sum())
+    p = p_for(0.0)
+    alpha = 1.0 - confidence
+
+    def edge(direction: float) -> float:
+        inside, outside = diff, diff + direction * 2.0   # a ratio difference lies in [-1, 1] for rates
+        if p_for(outside, "two-sided") > alpha:
+            return outside
+        for _ in range(40):
+            mid = 0.5 * (inside + outside)
+            if p_for(mid, "two-sided") > alpha:
+                inside = mid
+            else:
+                outside = mid
+            if abs(outside - inside) < 1e-4:
+                break
+        return inside
+
+    ci = (edge(-1.0), edge(1.0)) if interval else (math.nan, math.nan)
+    sd = float(np.std(stats_for(0.0)))
+    resolvable = (_NORMAL.inv_cdf(1.0 - alpha / 2.0) + _NORMAL.inv_cdf(power)) * sd
+    se = math.sqrt(p * (1.0 - p) / m) if method == "monte carlo" else 0.0
+    return PermutationResult(diff, p, ci, method, m, se, n, resolvable, confidence, alternative)
+
+
+def cluster_means(values, clusters) -> tuple[list, np.ndarray]:
+    """``(cluster ids in first-seen order, mean of values per cluster)``: e.g. the mean AP of the
+    views of each pile, the unit of :func:`paired_permutation_test` for AP (views of one pile
+    are not independent)."""
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    clusters = list(clusters)
+    if len(clusters) != values.size:
+        raise ValueError(f"need one cluster id per value, got {len(clusters)} ids and {values.size} values")
+    ids = list(dict.fromkeys(clusters))
+    where = {c: i for i, c in enumerate(ids)}
+    idx = np.array([where[c] for c in clusters], dtype=np.int64)
+    sums = np.bincount(idx, weights=values, minlength=len(ids))
+    counts = np.bincount(idx, minlength=len(ids))
+    return ids, sums / counts
 
 
 def two_proportion_test(

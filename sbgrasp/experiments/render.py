@@ -1,0 +1,441 @@
+"""Render an experiment's table from its runs: ``table.md``, ``table.json`` and plots, nothing typed.
+
+Every figure comes from the runs' ``trials.jsonl`` / ``attempts.jsonl`` (through
+:func:`sbgrasp.trials.summary.summarize` and :func:`sbgrasp.trials.compare.compare_loaded`) and
+from the AP reports' per-frame rows. Each planned comparison is tested as ``sbgrasp compare``
+tests it (isolated: mid-p McNemar on the first attempt; clutter: the scene-swap permutation test
+of pooled SR and SCR); AP pairs by the pile-swap permutation test over the mean of each pile's
+views; every p-value of a table is Holm-adjusted with the others of that table. A run that is
+missing, unfinished, or does not match its spec (protocol, detector, weights) is listed as a
+problem and its cells say so: :func:`render` never guesses.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from sbgrasp.experiments.spec import ExperimentSpec, RunSpec
+from sbgrasp.trials.formatting import diff_ci, p_value, pct
+
+AP_FIGURES = ("AP", "AP_S", "AP_M", "AP_L")
+HEADLINE_BEGIN = "<!-- results:{name} (rendered by `sbgrasp experiments render`; do not edit) -->"
+HEADLINE_END = "<!-- /results:{name} -->"
+
+
+@dataclass
+class Rendered:
+    """What :func:`render` produced: file name -> text (``table.md``, ``table.json``), the
+    headline Markdown for the README, the problems found, and the plot data."""
+
+    files: dict = field(default_factory=dict)
+    headline: str = ""
+    problems: list = field(default_factory=list)
+    plots: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _comparable_protocol(d: dict) -> dict:
+    from sbgrasp.trials.compare import _protocol_for_pairing
+
+    return _protocol_for_pairing(d)
+
+
+def check_run(spec: ExperimentSpec, run: RunSpec) -> tuple[object | None, list[str]]:
+    """``(RunData or None, problems)``: the run loaded, and what keeps it from standing behind the
+    table (missing, unfinished, errored trials, another protocol / detector / weights)."""
+    from sbgrasp.trials.protocol import trial_list
+    from sbgrasp.trials.results import RunFormatError, load_run
+
+    d = spec.run_dir(run)
+    rel = _rel(d, spec)
+    if not (d / "config.json").is_file():
+        return None, [f"{run.id}: no run in {rel} (`sbgrasp experiments run {_rel(spec.path, spec)}`)"]
+    try:
+        data = load_run(d, warn=False)
+    except RunFormatError as exc:
+        return None, [f"{run.id}: {exc}"]
+    problems = []
+    want = run.protocol_object()
+    if _comparable_protocol(data.protocol) != _comparable_protocol(want.to_dict()):
+        problems.append(f"{run.id}: {rel} ran another protocol than the spec's {run.protocol!r} "
+                        f"{('(' + run.variant + ')') if run.variant else ''}")
+    det = data.config.get("detector") or {}
+    if det.get("name") != run.detector:
+        problems.append(f"{run.id}: {rel} ran detector {det.get('name')!r}, the spec says {run.detector!r}")
+    sha = spec.weights.get(run.detector)
+    got = ((det.get("settings") or {}).get("weights") or {}).get("sha256")
+    if sha and got != sha:
+        problems.append(f"{run.id}: weights {got} in {rel}, the spec names {sha}")
+    from sbgrasp.catalogue import load_catalogue
+
+    total = len(trial_list(want, load_catalogue()))
+    done = [t for t in data.trials if t.get("status") == "done"]
+    if len(done) < total:
+        problems.append(f"{run.id}: {len(done)} of {total} trials done in {rel} (resume it)")
+    return data, problems
+
+
+def _rel(path: Path, spec: ExperimentSpec) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(spec.root))
+    except ValueError:
+        return str(path)
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def _run_row(run: RunSpec, data) -> dict:
+    from sbgrasp.trials.summary import summarize
+
+    s = summarize(data)
+    row = {"id": run.id, "label": run.label, "detector": run.detector, "protocol": run.protocol,
+           "variant": run.variant, "kind": s.get("kind"), "trials": s.get("trials"),
+           "attempts": s.get("attempts"), "successes": s.get("successes"), "sr": s.get("sr"),
+           "sr_ci95": s.get("sr_ci95")}
+    if s.get("kind") == "clutter":
+        row.update(objects_placed=s.get("objects_placed"), objects_removed=s.get("objects_removed"),
+                   scr=s.get("scr"), sr_ci95_scene=s.get("sr_ci95_scene_bootstrap"),
+                   scr_ci95_scene=s.get("scr_ci95_scene_bootstrap"))
+    return row
+
+
+def _comparisons(spec: ExperimentSpec, loaded: dict) -> list[dict]:
+    from sbgrasp.trials.compare import compare_loaded
+
+    out = []
+    for a_id, b_id in spec.planned:
+        a, b = loaded.get(a_id), loaded.get(b_id)
+        ra, rb = spec.run(a_id), spec.run(b_id)
+        base = {"a": a_id, "b": b_id, "a_label": ra.label, "b_label": rb.label, "protocol": ra.protocol,
+                "variant": ra.variant}
+        if a is None or b is None:
+            out.append({**base, "figure": "-", "missing": True})
+            continue
+        res = compare_loaded(a, b, quiet=True)
+        keys = ("first_attempt_sr",) if res.get("kind") == "isolated" else ("sr", "scr")
+        for key in keys:
+            t = res["tests"].get(key)
+            if not t:
+                continue
+            res80 = t.get("resolvable_80")
+            if isinstance(res80, dict):
+                res80 = res80.get("up") if t["diff"] >= 0 else res80.get("down")
+            out.append({**base, "figure": {"first_attempt_sr": "isolated SR", "sr": "clutter SR",
+                                           "scr": "SCR"}[key],
+                        "a_value": t["a"], "b_value": t["b"], "diff": t["diff"], "ci95": t["ci95"], "p": t["p"],
+                        "test": t["test"], "resolvable_80": res80, "n_units": t.get("n_units"),
+                        "warnings": res.get("warnings", [])})
+    return out
+
+
+def _ap_piles(report: dict) -> dict:
+    """(split, scene_id) -> {figure: mean over the pile's views}."""
+    rows: dict = {}
+    for f in report.get("per_frame", []):
+        rows.setdefault((f.get("split"), f["scene_id"]), []).append(f)
+    return {k: {fig: float(np.mean([r.get(fig, 0.0) for r in v])) for fig in AP_FIGURES} for k, v in rows.items()}
+
+
+def _ratio_interval(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
+    """Interval of mean(b) / mean(a) by inverting the pile-swap test of ``b - r a`` (Fieller-like):
+    the ratios r for which the mean of ``b - r a`` is not shown to differ from 0."""
+    from sbgrasp.trials.stats import paired_permutation_test
+
+    ones = np.ones_like(a)
+    alpha = 1.0 - confidence
+
+    def p(r: float) -> float:
+        return paired_permutation_test(r * a, ones, b, ones, interval=False).p
+
+    r0 = float(b.mean() / a.mean()) if a.mean() > 0 else float("nan")
+    if not np.isfinite(r0):
+        return (float("nan"), float("nan"))
+
+    def edge(outside: float) -> float:
+        inside = r0
+        if p(outside) > alpha:
+            return outside
+        for _ in range(30):
+            mid = 0.5 * (inside + outside)
+            if p(mid) > alpha:
+                inside = mid
+            else:
+                outside = mid
+        return inside
+
+    return (edge(0.0), edge(r0 * 20.0 + 10.0))
+
+
+def _ap(spec: ExperimentSpec) -> tuple[list, list, list]:
+    """(model rows, comparison rows, problems) of the spec's AP section."""
+    from sbgrasp.trials.stats import paired_permutation_test
+
+    if spec.ap is None:
+        return [], [], []
+    rows, problems, piles = [], [], {}
+    for label, det in spec.ap.models.items():
+        path = spec.ap_report(label)
+        if not path.is_file():
+            problems.append(f"AP {label}: no report {_rel(path, spec)} (`sbgrasp experiments run`)")
+            continue
+        rep = json.loads(path.read_text())
+        if rep.get("detector") != det:
+            problems.append(f"AP {label}: {_rel(path, spec)} holds {rep.get('detector')!r}, the spec says {det!r}")
+        if rep.get("dataset") not in (None, spec.ap.dataset):
+            problems.append(f"AP {label}: dataset {rep.get('dataset')!r}, the spec says {spec.ap.dataset!r}")
+        piles[label] = _ap_piles(rep)
+        ov = rep.get("overall", {})
+        row = {"label": label, "detector": det, "frames": len(rep.get("per_frame", [])), "piles": len(piles[label]),
+               "AP": ov.get("standard", {}).get("AP"), **{k: ov.get("scale", {}).get(k) for k in AP_FIGURES[1:]}}
+        vals = [row[k] for k in AP_FIGURES[1:] if row.get(k) is not None]
+        row["mean_SML"] = float(np.mean(vals)) if len(vals) == 3 else None
+        row["per_split"] = {sp: {"AP": e.get("standard", {}).get("AP"),
+                                 **{k: e.get("scale", {}).get(k) for k in AP_FIGURES[1:]}}
+                            for sp, e in rep.get("splits", {}).items()}
+        rows.append(row)
+    comps = []
+    for a, b in spec.ap.planned:
+        if a not in piles or b not in piles:
+            comps.append({"a": a, "b": b, "a_label": a, "b_label": b, "protocol": spec.ap.dataset, "figure": "AP",
+                          "missing": True})
+            continue
+        keys = sorted(set(piles[a]) & set(piles[b]))
+        if set(piles[a]) != set(piles[b]):
+            problems.append(f"AP {a} / {b}: the reports hold different test piles")
+        for fig in ("AP", "AP_S"):
+            va = np.array([piles[a][k][fig] for k in keys])
+            vb = np.array([piles[b][k][fig] for k in keys])
+            ones = np.ones_like(va)
+            r = paired_permutation_test(va, ones, vb, ones)
+            comp = {"a": a, "b": b, "a_label": a, "b_label": b, "figure": fig, "a_value": float(va.mean()),
+                    "b_value": float(vb.mean()), "diff": r.diff, "ci95": list(r.ci), "p": r.p,
+                    "test": f"pile-swap permutation over {len(keys)} piles ({r.method})",
+                    "resolvable_80": r.resolvable, "n_units": r.n_units, "unit": "AP points"}
+            if fig == "AP_S":
+                comp["ratio"] = float(vb.mean() / va.mean()) if va.mean() > 0 else None
+                comp["ratio_ci95"] = list(_ratio_interval(va, vb))
+            comps.append(comp)
+    return rows, comps, problems
+
+
+# --------------------------------------------------------------------------- rendering
+
+
+def _fmt_ci(ci) -> str:
+    return "" if not ci or ci[0] is None else f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+
+def _num(x, digits: int = 1) -> str:
+    return "-" if x is None else f"{x:.{digits}f}"
+
+
+def _comparison_line(c: dict) -> str:
+    if c.get("missing"):
+        return f"| {c['b_label']} vs {c['a_label']} | {c.get('protocol', 'AP')} | - | missing run | | | | | | |"
+    ap = c.get("unit") == "AP points"
+    if ap:
+        diff = f"{c['diff']:+.1f} [{c['ci95'][0]:+.1f}, {c['ci95'][1]:+.1f}]"
+        a, b = _num(c["a_value"]), _num(c["b_value"])
+        res = f"+-{c['resolvable_80']:.1f}"
+        where = "ap_test"
+    else:
+        diff = diff_ci(c["diff"], c["ci95"]).replace(" pp", "")
+        a, b = pct(c["a_value"], ""), pct(c["b_value"], "")
+        r = c.get("resolvable_80")
+        res = "-" if r is None else f"{100 * r:.1f}"
+        where = c["protocol"] + (f" ({c['variant']})" if c.get("variant") else "")
+    extra = ""
+    if c.get("ratio") is not None:
+        lo, hi = c["ratio_ci95"]
+        extra = f"; B / A {c['ratio']:.2f} [{lo:.2f}, {hi:.2f}]"
+    return (f"| {c['b_label']} vs {c['a_label']} | {where} | {c['figure']} | {a} | {b} | {diff}{extra} | "
+            f"{p_value(c['p'])} | {p_value(c.get('p_holm'))} | {res} | {c['test']} |")
+
+
+def _markdown(spec: ExperimentSpec, runs: list, comps: list, ap_rows: list, problems: list) -> str:
+    lines = [f"# {spec.title}", "", "Rendered by `sbgrasp experiments render` from the runs named in "
+             f"`{_rel(spec.path, spec)}`; no figure in this file is typed by hand.", ""]
+    if spec.about:
+        lines += [spec.about, ""]
+    if problems:
+        lines += ["**Incomplete:** " + "; ".join(problems), ""]
+    iso = [r for r in runs if r.get("kind") == "isolated"]
+    clu = [r for r in runs if r.get("kind") == "clutter"]
+    if iso:
+        lines += ["## Isolated trials", "",
+                  "| detector | protocol | setting | trials | SR [95 % Wilson] |", "|---|---|---|---|---|"]
+        for r in iso:
+            lines.append(f"| {r['label']} | {r['protocol']} | {r['variant'] or 'shipped'} | {r['trials']} | "
+                         f"{pct(r['sr'])}{_fmt_ci(r['sr_ci95'])} ({r['successes']}/{r['attempts']}) |")
+        lines.append("")
+    if clu:
+        lines += ["## Cluttered scenes", "",
+                  "| detector | protocol | setting | scenes | SR [95 % CI, scenes resampled] | SCR [95 % CI] |",
+                  "|---|---|---|---|---|---|"]
+        for r in clu:
+            lines.append(f"| {r['label']} | {r['protocol']} | {r['variant'] or 'shipped'} | {r['trials']} | "
+                         f"{pct(r['sr'])}{_fmt_ci(r.get('sr_ci95_scene'))} ({r['successes']}/{r['attempts']}) | "
+                         f"{pct(r.get('scr'))}{_fmt_ci(r.get('scr_ci95_scene'))} "
+                         f"({r.get('objects_removed')}/{r.get('objects_placed')}) |")
+        lines.append("")
+    if ap_rows:
+        lines += [f"## AP on `{spec.ap.dataset}` (every test split)", "",
+                  "| model | piles | frames | AP | AP_S | AP_M | AP_L | mean of S/M/L |", "|---|---|---|---|---|---|---|---|"]
+        for r in ap_rows:
+            lines.append(f"| {r['label']} | {r['piles']} | {r['frames']} | {_num(r['AP'])} | {_num(r['AP_S'])} | "
+                         f"{_num(r['AP_M'])} | {_num(r['AP_L'])} | {_num(r['mean_SML'])} |")
+        splits = sorted({sp for r in ap_rows for sp in r["per_split"]})
+        if splits:
+            lines += ["", "Per split, AP / AP_S:", "", "| model | " + " | ".join(splits) + " |",
+                      "|---|" + "---|" * len(splits)]
+            for r in ap_rows:
+                lines.append(f"| {r['label']} | " + " | ".join(
+                    f"{_num(r['per_split'].get(sp, {}).get('AP'))} / {_num(r['per_split'].get(sp, {}).get('AP_S'))}"
+                    for sp in splits) + " |")
+        lines.append("")
+    if comps:
+        lines += ["## Planned comparisons", "",
+                  "Planned before the runs (the spec's `planned` pairs). B - A in points (rates: percentage "
+                  "points) with the 95 % interval that goes with the test; p two-sided, and Holm-adjusted over "
+                  "every comparison of this table; resolvable: the smallest difference these pairs find "
+                  "with 80 % power at p < 0.05 (isolated: exact power of the mid-p McNemar test from A's rate, "
+                  "in the direction observed; clutter and AP: normal approximation to the swap distribution).",
+                  "", "| B vs A | protocol | figure | A | B | B - A [95 % CI] | p | p (Holm) | resolvable | test |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [_comparison_line(c) for c in comps]
+        warned = sorted({w for c in comps for w in c.get("warnings", [])})
+        if warned:
+            lines += ["", "Warnings from the pairing: " + "; ".join(warned)]
+        lines.append("")
+    lines += ["Plots: `plots/sr.png` (SR with 95 % intervals, per protocol and detector)." if runs else ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _headline(spec: ExperimentSpec, runs: list, comps: list, ap_rows: list) -> str:
+    """A compact table for the README: one row per detector, the shipped setting of each protocol."""
+    h = spec.headline
+    dets = h.get("detectors") or list(dict.fromkeys(r["label"] for r in runs))
+    shipped = [r for r in runs if not r["variant"]]
+    cols = []
+    for r in shipped:
+        key = (r["protocol"], r["kind"])
+        if key not in cols:
+            cols.append(key)
+    head = ["detector"]
+    for proto, kind in cols:
+        head += [f"{proto} SR"] + ([f"{proto} SCR"] if kind == "clutter" else [])
+    if ap_rows:
+        head += ["AP", "AP_S"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for d in dets:
+        cells = [d]
+        for proto, kind in cols:
+            r = next((x for x in shipped if x["label"] == d and x["protocol"] == proto), None)
+            cells.append("-" if r is None else f"{pct(r['sr'])}{_fmt_ci(r.get('sr_ci95_scene') or r['sr_ci95'])}")
+            if kind == "clutter":
+                cells.append("-" if r is None else f"{pct(r.get('scr'))}{_fmt_ci(r.get('scr_ci95_scene'))}")
+        if ap_rows:
+            a = next((x for x in ap_rows if x["label"] == d), None)
+            cells += ["-", "-"] if a is None else [_num(a["AP"]), _num(a["AP_S"])]
+        lines.append("| " + " | ".join(cells) + " |")
+    vs = [c for c in comps if not c.get("missing") and c["a_label"] == h.get("against", "baseline")]
+    if vs:
+        parts = []
+        for c in vs:
+            if c.get("unit") == "AP points":
+                d = f"{c['diff']:+.1f}"
+            else:
+                d = f"{100 * c['diff']:+.1f}"
+            parts.append(f"{c['b_label']} {c['figure']} {d} (Holm p {p_value(c['p_holm'])})")
+        lines += ["", f"Against the {h.get('against', 'baseline')}: " + "; ".join(parts) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def _plot(runs: list, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = list(dict.fromkeys((r["protocol"], r["variant"]) for r in runs))
+    fig, axes = plt.subplots(1, len(groups), figsize=(3.2 * len(groups) + 1, 3.4), squeeze=False)
+    for ax, (proto, variant) in zip(axes[0], groups):
+        rows = [r for r in runs if (r["protocol"], r["variant"]) == (proto, variant)]
+        x = np.arange(len(rows))
+        sr = np.array([100 * (r["sr"] or 0) for r in rows])
+        ci = [r.get("sr_ci95_scene") or r["sr_ci95"] for r in rows]
+        lo = np.array([100 * c[0] if c else s for c, s in zip(ci, sr)])
+        hi = np.array([100 * c[1] if c else s for c, s in zip(ci, sr)])
+        ax.bar(x, sr, color="#4c72b0")
+        ax.errorbar(x, sr, yerr=[sr - lo, hi - sr], fmt="none", ecolor="k", capsize=3)
+        ax.set_xticks(x, [r["label"] for r in rows], rotation=30, ha="right", fontsize=8)
+        ax.set_ylim(0, 100)
+        ax.set_title(proto + (f"\n{variant}" if variant else ""), fontsize=8)
+        ax.set_ylabel("SR (%)")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110, metadata={"Software": None})
+    plt.close(fig)
+
+
+def render(spec: ExperimentSpec, plots: bool = True) -> Rendered:
+    """Everything rendered from the spec's runs (writes nothing but the plots; see :func:`write`)."""
+    from sbgrasp.trials.stats import holm_adjust
+
+    out = Rendered()
+    loaded, rows = {}, []
+    for run in spec.runs:
+        data, problems = check_run(spec, run)
+        out.problems += problems
+        if data is not None and not problems:
+            loaded[run.id] = data
+            rows.append(_run_row(run, data))
+    comps = _comparisons(spec, loaded)
+    ap_rows, ap_comps, ap_problems = _ap(spec)
+    out.problems += ap_problems
+    comps += ap_comps
+    adjusted = holm_adjust([c.get("p") for c in comps])
+    for c, p in zip(comps, adjusted):
+        c["p_holm"] = p
+    out.files["table.md"] = _markdown(spec, rows, comps, ap_rows, out.problems)
+    out.files["table.json"] = json.dumps({"name": spec.name, "runs": rows, "comparisons": comps, "ap": ap_rows,
+                                          "problems": out.problems}, indent=1, sort_keys=True, default=float) + "\n"
+    out.headline = _headline(spec, rows, comps, ap_rows) if rows or ap_rows else ""
+    if plots and rows:
+        _plot(rows, spec.results_dir / "plots" / "sr.png")
+    return out
+
+
+def write(spec: ExperimentSpec, rendered: Rendered) -> list[Path]:
+    """Write the rendered files into the spec's results folder; returns their paths."""
+    from sbgrasp.trials.results import atomic_write_text
+
+    spec.results_dir.mkdir(parents=True, exist_ok=True)
+    return [atomic_write_text(spec.results_dir / name, text) for name, text in rendered.files.items()]
+
+
+def stale_files(spec: ExperimentSpec, rendered: Rendered) -> list[str]:
+    """The rendered files whose committed copy differs from what the runs give (or is missing)."""
+    out = []
+    for name, text in rendered.files.items():
+        path = spec.results_dir / name
+        if not path.is_file() or path.read_text(encoding="utf-8") != text:
+            out.append(_rel(path, spec))
+    return out
+
+
+def splice_headline(text: str, name: str, headline: str) -> str:
+    """``text`` (the README) with the block between the spec's headline markers replaced by
+    ``headline``; unchanged when the markers are absent."""
+    begin, end = HEADLINE_BEGIN.format(name=name), HEADLINE_END.format(name=name)
+    i, j = text.find(begin), text.find(end)
+    if i < 0 or j < i:
+        return text
+    return text[: i + len(begin)] + "\n" + headline + text[j:]
