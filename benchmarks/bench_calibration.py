@@ -114,7 +114,7 @@ REFERENCE = {"McNemar exact, isolated SR (two-sided; reference, not shipped)":
 
 
 #: effect sizes at which the power is printed: what the tables claim or can resolve
-EFFECTS = {"isolated": (0.05, 0.08), "clutter": (0.10, 0.15), "ap": (3.0, 5.0)}
+EFFECTS = {"isolated": (0.05, 0.08), "clutter": (0.10, 0.15), "ap": (1.0, 2.0)}
 
 
 def _effects(name: str):

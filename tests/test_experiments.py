@@ -133,3 +133,12 @@ def test_shipped_specs_load():
         spec = load_spec(path)
         for run in spec.runs:
             run.protocol_object()  # every protocol and override exists
+
+
+def test_committed_tables_match_their_runs():
+    """What CI checks: every committed table (and the README's blocks) is what its runs give."""
+    import argparse
+
+    from sbgrasp.experiments.commands import render_cmd
+
+    assert render_cmd(argparse.Namespace(specs=[], check=True, readme=None)) == 0

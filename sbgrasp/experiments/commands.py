@@ -101,7 +101,14 @@ def run_ap(spec, label: str, detector: str) -> Path:
 
 
 def render_cmd(args) -> int:
-    from sbgrasp.experiments.render import render, splice_headline, stale_files, write
+    from sbgrasp.experiments.render import (
+        CALIBRATION,
+        render,
+        render_calibration,
+        splice_headline,
+        stale_files,
+        write,
+    )
     from sbgrasp.paths import repository_root
 
     specs = _specs(args.specs)
@@ -122,6 +129,18 @@ def render_cmd(args) -> int:
                 print(f"wrote {path}")
             for p in rendered.problems:
                 print(f"incomplete: {p}", file=sys.stderr)
+    calib = repository_root() / CALIBRATION
+    if calib.is_file():
+        md = render_calibration(calib)
+        table = calib.parent / "table.md"
+        if new_text is not None:
+            new_text = splice_headline(new_text, "calibration", md)
+        if args.check:
+            if not table.is_file() or table.read_text(encoding="utf-8") != md:
+                bad.append(f"{table.relative_to(repository_root())} differs from {calib.name}")
+        else:
+            table.write_text(md, encoding="utf-8")
+            print(f"wrote {table}")
     if args.check:
         if text is not None and new_text != text:
             bad.append(f"{readme.name}: a results block differs from its table")

@@ -91,6 +91,42 @@ def _rel(path: Path, spec: ExperimentSpec) -> str:
 # --------------------------------------------------------------------------- figures
 
 
+def _test_log(spec: ExperimentSpec, loaded: dict) -> tuple[list, list]:
+    """(lines, problems): every run of a test protocol by the commit it ran from (``config.json``
+    ``source``), its dates, and what the spec's ``test_runs`` says changed since the last."""
+    from sbgrasp.trials.protocol import builtin_protocol
+
+    seen: dict = {}
+    problems = []
+    for run in spec.runs:
+        data = loaded.get(run.id)
+        if data is None or builtin_protocol(run.protocol).split != "test":
+            continue
+        src = data.config.get("source") or {}
+        commit = str(src.get("commit") or "unknown")
+        if src.get("dirty"):
+            problems.append(f"{run.id}: ran from a checkout with uncommitted changes (not a frozen commit)")
+        day = str(data.config.get("started", ""))[:10]
+        seen.setdefault(commit, {"runs": 0, "days": set(), "protocols": set()})
+        seen[commit]["runs"] += 1
+        seen[commit]["days"].add(day)
+        seen[commit]["protocols"].add(run.protocol)
+    if not seen:
+        return [], problems
+    notes = {t["commit"]: t["changed"] for t in spec.test_runs}
+    lines = ["## Test runs", "", "Every run of a test protocol behind this table, by the commit it ran from "
+             "(a test protocol is run on a frozen commit, once per shipped change of the cell, detector settings "
+             "or weights; nothing seen on it is the reason for a change).", "",
+             "| commit | dates | protocols | runs | changed since the last test run |", "|---|---|---|---|---|"]
+    for commit, info in seen.items():
+        note = next((v for k, v in notes.items() if commit.startswith(k)), None)
+        if note is None:
+            problems.append(f"test runs from commit {commit[:12]} are not listed in the spec's test_runs")
+        lines.append(f"| {commit[:12]} | {', '.join(sorted(info['days']))} | {', '.join(sorted(info['protocols']))} "
+                     f"| {info['runs']} | {note or '-'} |")
+    return lines + [""], problems
+
+
 def _run_row(run: RunSpec, data) -> dict:
     from sbgrasp.trials.summary import summarize
 
@@ -127,10 +163,13 @@ def _comparisons(spec: ExperimentSpec, loaded: dict) -> list[dict]:
             res80 = t.get("resolvable_80")
             if isinstance(res80, dict):
                 res80 = res80.get("up") if t["diff"] >= 0 else res80.get("down")
+            test = t["test"]
+            if t.get("p_mc_se"):
+                test += f", {t['n_patterns']:,} patterns, p +- {t['p_mc_se']:.4f}"
             out.append({**base, "figure": {"first_attempt_sr": "isolated SR", "sr": "clutter SR",
                                            "scr": "SCR"}[key],
                         "a_value": t["a"], "b_value": t["b"], "diff": t["diff"], "ci95": t["ci95"], "p": t["p"],
-                        "test": t["test"], "resolvable_80": res80, "n_units": t.get("n_units"),
+                        "test": test, "resolvable_80": res80, "n_units": t.get("n_units"),
                         "warnings": res.get("warnings", [])})
     return out
 
@@ -216,7 +255,8 @@ def _ap(spec: ExperimentSpec) -> tuple[list, list, list]:
             r = paired_permutation_test(va, ones, vb, ones)
             comp = {"a": a, "b": b, "a_label": a, "b_label": b, "figure": fig, "a_value": float(va.mean()),
                     "b_value": float(vb.mean()), "diff": r.diff, "ci95": list(r.ci), "p": r.p,
-                    "test": f"pile-swap permutation over {len(keys)} piles ({r.method})",
+                    "test": f"pile-swap permutation over {len(keys)} piles ({r.method}"
+                            + (f", p +- {r.p_mc_se:.4f})" if r.p_mc_se else ")"),
                     "resolvable_80": r.resolvable, "n_units": r.n_units, "unit": "AP points"}
             if fig == "AP_S":
                 comp["ratio"] = float(vb.mean() / va.mean()) if va.mean() > 0 else None
@@ -259,7 +299,8 @@ def _comparison_line(c: dict) -> str:
             f"{p_value(c['p'])} | {p_value(c.get('p_holm'))} | {res} | {c['test']} |")
 
 
-def _markdown(spec: ExperimentSpec, runs: list, comps: list, ap_rows: list, problems: list) -> str:
+def _markdown(spec: ExperimentSpec, runs: list, comps: list, ap_rows: list, problems: list,
+              test_log: list = ()) -> str:
     lines = [f"# {spec.title}", "", "Rendered by `sbgrasp experiments render` from the runs named in "
              f"`{_rel(spec.path, spec)}`; no figure in this file is typed by hand.", ""]
     if spec.about:
@@ -301,8 +342,10 @@ def _markdown(spec: ExperimentSpec, runs: list, comps: list, ap_rows: list, prob
                     for sp in splits) + " |")
         lines.append("")
     if comps:
-        lines += ["## Planned comparisons", "",
-                  "Planned before the runs (the spec's `planned` pairs). B - A in points (rates: percentage "
+        when = ("Planned before the runs (the spec's `planned` pairs)." if spec.planned_before_runs else
+                "Picked after the runs (the spec's `planned` pairs): descriptive, not a test of a plan.")
+        lines += ["## Comparisons" if not spec.planned_before_runs else "## Planned comparisons", "",
+                  when + " B - A in points (rates: percentage "
                   "points) with the 95 % interval that goes with the test; p two-sided, and Holm-adjusted over "
                   "every comparison of this table; resolvable: the smallest difference these pairs find "
                   "with 80 % power at p < 0.05 (isolated: exact power of the mid-p McNemar test from A's rate, "
@@ -314,6 +357,7 @@ def _markdown(spec: ExperimentSpec, runs: list, comps: list, ap_rows: list, prob
         if warned:
             lines += ["", "Warnings from the pairing: " + "; ".join(warned)]
         lines.append("")
+    lines += list(test_log)
     lines += ["Plots: `plots/sr.png` (SR with 95 % intervals, per protocol and detector)." if runs else ""]
     return "\n".join(lines).rstrip() + "\n"
 
@@ -385,6 +429,20 @@ def _plot(runs: list, out: Path) -> None:
     plt.close(fig)
 
 
+def _rounded(x, digits: int = 6):
+    """Floats rounded to ``digits`` decimals, recursively: the rendered numbers do not depend on the
+    last bits a CPU's summation order leaves (the CI machine re-renders and compares)."""
+    if isinstance(x, float):
+        return round(x, digits)
+    if isinstance(x, (np.floating,)):
+        return round(float(x), digits)
+    if isinstance(x, dict):
+        return {k: _rounded(v, digits) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_rounded(v, digits) for v in x]
+    return x
+
+
 def render(spec: ExperimentSpec, plots: bool = True) -> Rendered:
     """Everything rendered from the spec's runs (writes nothing but the plots; see :func:`write`)."""
     from sbgrasp.trials.stats import holm_adjust
@@ -404,9 +462,12 @@ def render(spec: ExperimentSpec, plots: bool = True) -> Rendered:
     adjusted = holm_adjust([c.get("p") for c in comps])
     for c, p in zip(comps, adjusted):
         c["p_holm"] = p
-    out.files["table.md"] = _markdown(spec, rows, comps, ap_rows, out.problems)
-    out.files["table.json"] = json.dumps({"name": spec.name, "runs": rows, "comparisons": comps, "ap": ap_rows,
-                                          "problems": out.problems}, indent=1, sort_keys=True, default=float) + "\n"
+    test_log, log_problems = _test_log(spec, loaded)
+    out.problems += log_problems
+    out.files["table.md"] = _markdown(spec, rows, comps, ap_rows, out.problems, test_log)
+    out.files["table.json"] = json.dumps(_rounded({"name": spec.name, "runs": rows, "comparisons": comps,
+                                                   "ap": ap_rows, "problems": out.problems}),
+                                         indent=1, sort_keys=True, default=float) + "\n"
     out.headline = _headline(spec, rows, comps, ap_rows) if rows or ap_rows else ""
     if plots and rows:
         _plot(rows, spec.results_dir / "plots" / "sr.png")
@@ -439,3 +500,26 @@ def splice_headline(text: str, name: str, headline: str) -> str:
     if i < 0 or j < i:
         return text
     return text[: i + len(begin)] + "\n" + headline + text[j:]
+
+
+# --------------------------------------------------------------------------- calibration
+
+CALIBRATION = Path("docs") / "results" / "calibration" / "calibration.json"
+
+
+def render_calibration(path: Path) -> str:
+    """The calibration benchmark's JSON (``benchmarks/bench_calibration.py --json``) as Markdown:
+    each test's rejection rate under the null at alpha 0.05 and its power at the tabled effects."""
+    d = json.loads(Path(path).read_text())
+    lo, hi = d["goal"]
+    lines = [f"Null rejection rate at alpha {d['alpha']} over {d['sims']:,} simulated comparisons of two runs of "
+             f"one detector per test (goal {100 * lo:.0f}-{100 * hi:.0f} %), and power over {d['power_sims']:,} "
+             f"comparisons at the effects shown (`{d['command']}`):", "",
+             "| test | null rejection [+- MC s.e.] | within goal | power |", "|---|---|---|---|"]
+    for t in d["tests"]:
+        unit = "AP points" if "AP" in t["test"] else "points"
+        power = ", ".join(f"{float(k) * (1 if unit == 'AP points' else 100):g} {unit}: {100 * v:.0f} %"
+                          for k, v in t["power"].items())
+        lines.append(f"| {t['test']} | {100 * t['null_rejection_rate']:.2f} % [+- {100 * t['rate_se']:.2f}] | "
+                     f"{'yes' if t['within_goal'] else 'no'} | {power} |")
+    return "\n".join(lines) + "\n"

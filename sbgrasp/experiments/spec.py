@@ -79,6 +79,8 @@ class ExperimentSpec:
     headline: dict
     path: Path
     root: Path
+    planned_before_runs: bool = True
+    test_runs: tuple = ()
 
     def run(self, run_id: str) -> RunSpec:
         for r in self.runs:
@@ -118,7 +120,8 @@ def load_spec(path: str | Path) -> ExperimentSpec:
     where = str(path)
     if not isinstance(d, dict):
         raise SpecError(f"{where}: a spec is a JSON object")
-    known = {"name", "title", "about", "results_dir", "runs", "planned", "weights", "ap", "headline"}
+    known = {"name", "title", "about", "results_dir", "runs", "planned", "planned_before_runs", "weights", "ap",
+             "headline", "test_runs"}
     unknown = sorted(set(d) - known)
     if unknown:
         raise SpecError(f"{where}: unknown field(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
@@ -163,7 +166,22 @@ def load_spec(path: str | Path) -> ExperimentSpec:
     return ExperimentSpec(
         name=_need(d, "name", str, where), title=_need(d, "title", str, where), about=str(d.get("about", "")),
         results_dir=root / _need(d, "results_dir", str, where), runs=tuple(runs), planned=tuple(planned),
-        weights=dict(weights), ap=ap, headline=dict(d.get("headline") or {}), path=path, root=root)
+        weights=dict(weights), ap=ap, headline=dict(d.get("headline") or {}), path=path, root=root,
+        planned_before_runs=bool(d.get("planned_before_runs", True)), test_runs=_test_runs(d.get("test_runs", []), where))
+
+
+def _test_runs(items, where: str) -> tuple:
+    """The log of test-protocol runs: ``[{"commit": sha prefix, "changed": what changed since the
+    last test run}]``, oldest first; every commit a run of the table records must be listed."""
+    out = []
+    if not isinstance(items, list):
+        raise SpecError(f"{where}: field 'test_runs' must be a list of {{commit, changed}} objects")
+    for i, t in enumerate(items):
+        if not (isinstance(t, dict) and isinstance(t.get("commit"), str) and len(t["commit"]) >= 7
+                and isinstance(t.get("changed"), str) and t["changed"]):
+            raise SpecError(f"{where}: test_runs[{i}] must be {{\"commit\": sha (>= 7 hex), \"changed\": text}}")
+        out.append({"commit": t["commit"], "changed": t["changed"]})
+    return tuple(out)
 
 
 def specs_dir(root: Path | None = None) -> Path:
