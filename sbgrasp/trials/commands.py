@@ -23,7 +23,8 @@ def register(sub) -> None:
     p = sub.add_parser("trials", help="run the isolated or clutter grasp-trial protocol with a detector",
                        description="Run a trial protocol with a detector into a results directory "
                                    "(config.json, attempts.jsonl, trials.jsonl, summary.json, report.md/html). "
-                                   "Exit status 0; 1 when every trial errored; 2 for a bad argument or file.")
+                                   "Exit status 0; 1 when every trial errored; 2 for a bad argument or file.",
+                       epilog=_protocols_epilog())
     p.add_argument("kind", choices=["isolated", "clutter"], help="the protocol kind")
     p.add_argument("--detector", required=True, help=DETECTOR_HELP)
     p.add_argument("--out", required=True,
@@ -136,6 +137,23 @@ def register(sub) -> None:
     r = sub.add_parser("report", help="(re)write summary.json and the report of a results directory")
     r.add_argument("run_dir", metavar="RUN_DIR", help="results directory of `sbgrasp trials`")
     r.set_defaults(func=run_report_cmd)
+
+
+def _protocols_epilog() -> str:
+    """The shipped protocols by split, for ``sbgrasp trials --help`` (reads the small JSON files)."""
+    try:
+        from sbgrasp.trials.protocol import builtin_protocol_dir
+
+        split: dict = {"dev": [], "test": []}
+        for path in sorted(builtin_protocol_dir().glob("*.json")):
+            with open(path, encoding="utf-8") as f:
+                split.setdefault(json.load(f).get("split", "dev"), []).append(path.stem)
+    except (OSError, ValueError):
+        return ""
+    return (f"Shipped protocols (--protocol benchmarks/protocols/NAME.json). dev, where settings, thresholds and "
+            f"weights are chosen (each file's 'chosen' lists what): {', '.join(split['dev'])}. test, sealed: run "
+            f"on a frozen commit, once per shipped change of the cell, detector settings or weights; nothing is "
+            f"chosen on them: {', '.join(split['test'])}.")
 
 
 def _detector_kwargs(items: list[str]) -> dict:
