@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Make committed runs machine-independent: ``run_dir`` in ``summary.json`` relative to the
-repository root (it is written as an absolute path), and no absolute path of this machine in
-``config.json``. Run before committing runs: ``python scripts/sanitize_runs.py docs/results``."""
+"""Make committed runs machine-independent and small: ``run_dir`` in ``summary.json`` relative to
+the repository root (it is written as an absolute path), no absolute path of this machine in
+``config.json``, and with ``--pack`` each finished run's ``attempts.jsonl`` gzipped to
+``attempts.jsonl.gz`` (which :func:`sbgrasp.trials.results.load_run` reads; about 8x smaller).
+Run before committing runs: ``python scripts/sanitize_runs.py --pack docs/results``."""
 
 from __future__ import annotations
 
@@ -44,12 +46,31 @@ def sanitize(run_dir: Path) -> bool:
     return changed
 
 
+def pack(run_dir: Path) -> bool:
+    """Gzip ``attempts.jsonl`` (deterministically: no name or time in the header)."""
+    import gzip
+
+    src = run_dir / "attempts.jsonl"
+    if not src.is_file():
+        return False
+    data = src.read_bytes()
+    with open(run_dir / "attempts.jsonl.gz", "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", filename="",
+                                                                          mtime=0, compresslevel=9) as gz:
+        gz.write(data)
+    src.unlink()
+    return True
+
+
 def main(argv: list[str]) -> int:
-    n = 0
-    for top in argv or ["docs/results"]:
+    packing = "--pack" in argv
+    tops = [a for a in argv if a != "--pack"] or ["docs/results"]
+    n = packed = 0
+    for top in tops:
         for cfg in sorted(Path(top).rglob("config.json")):
             n += sanitize(cfg.parent)
-    print(f"{n} run(s) rewritten")
+            if packing:
+                packed += pack(cfg.parent)
+    print(f"{n} run(s) rewritten, {packed} packed")
     return 0
 
 

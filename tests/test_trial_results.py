@@ -330,3 +330,47 @@ def test_synthetic_runs_share_scenes_across_detectors(tmp_path):
     b = load_run(write_synthetic_run(tmp_path / "b", n_trials=5, detector="full", p_success=0.9))
     assert [t["objects"] for t in a.trials] == [t["objects"] for t in b.trials]
     assert [t["seed"] for t in a.trials] == [t["seed"] for t in b.trials]
+
+
+def test_packed_runs_load_and_resume_unpacked(tmp_path):
+    """A committed run keeps attempts.jsonl gzipped (scripts/sanitize_runs.py --pack): it loads the
+    same, and anything that appends to it (a resume) unpacks it first, so no row is lost."""
+    import gzip
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from synthetic_runs import write_synthetic_run
+
+    from sbgrasp.trials.results import ResultsWriter, load_run, prepare_resume
+
+    d = write_synthetic_run(tmp_path / "r", kind="clutter", n_trials=4)
+    before = load_run(d)
+    script = Path(__file__).resolve().parents[1] / "scripts" / "sanitize_runs.py"
+    subprocess.run([sys.executable, str(script), "--pack", str(d)], check=True, capture_output=True)
+    assert not (d / "attempts.jsonl").exists() and (d / "attempts.jsonl.gz").is_file()
+    with gzip.open(d / "attempts.jsonl.gz") as fh:
+        assert fh.read().count(b"\n") == len(before.attempts)
+    after = load_run(d)
+    assert after.attempts == before.attempts and after.trials == before.trials
+    assert prepare_resume(d) == {t["trial"] for t in before.trials}
+    assert (d / "attempts.jsonl").is_file() and not (d / "attempts.jsonl.gz").exists()
+    ResultsWriter(d).close()
+    assert load_run(d).attempts == before.attempts
+
+
+def test_loading_a_packed_run_leaves_it_packed(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from synthetic_runs import write_synthetic_run
+
+    from sbgrasp.trials.results import load_run
+    from sbgrasp.trials.summary import summarize
+
+    d = write_synthetic_run(tmp_path / "r", kind="isolated", n_trials=3)
+    script = Path(__file__).resolve().parents[1] / "scripts" / "sanitize_runs.py"
+    subprocess.run([sys.executable, str(script), "--pack", str(d)], check=True, capture_output=True)
+    summarize(load_run(d))
+    assert not (d / "attempts.jsonl").exists() and (d / "attempts.jsonl.gz").is_file()

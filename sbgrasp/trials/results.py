@@ -152,6 +152,7 @@ class ResultsWriter:
         self.config_path = self.run_dir / CONFIG_FILE
         self.attempts_path = self.run_dir / ATTEMPTS_FILE
         self.trials_path = self.run_dir / TRIALS_FILE
+        unpack(self.run_dir)  # a packed (committed) run that is resumed or rewritten grows in plain JSON lines
 
     def __repr__(self) -> str:
         return f"ResultsWriter({str(self.run_dir)!r})"
@@ -273,14 +274,37 @@ class RunData:
         return out
 
 
+def unpack(run_dir: str | os.PathLike) -> bool:
+    """Turn a packed ``attempts.jsonl.gz`` (a committed run) back into ``attempts.jsonl`` before
+    anything appends to it; returns whether there was one."""
+    import gzip
+
+    run_dir = Path(run_dir)
+    plain, packed = run_dir / ATTEMPTS_FILE, run_dir / (ATTEMPTS_FILE + ".gz")
+    if plain.exists() or not packed.is_file():
+        return False
+    with gzip.open(packed, "rb") as fh:
+        data = fh.read()
+    atomic_write_text(plain, data.decode("utf-8"))
+    packed.unlink()
+    return True
+
+
 def _read_jsonl(path: Path, required: tuple, what: str) -> tuple[list[dict], list[str]]:
     """Read a JSON-lines file; unreadable / incomplete lines are skipped with a message."""
     records: list[dict] = []
     problems: list[str] = []
-    if not path.exists():
+    packed = path.with_name(path.name + ".gz")
+    if not path.exists() and packed.is_file():   # a committed, finished run (scripts/sanitize_runs.py --pack)
+        import gzip
+
+        with gzip.open(packed, "rb") as fh:
+            raw_lines = fh.read().split(b"\n")
+    elif not path.exists():
         return records, problems
-    with open(path, "rb") as fh:
-        raw_lines = fh.read().split(b"\n")
+    else:
+        with open(path, "rb") as fh:
+            raw_lines = fh.read().split(b"\n")
     n = len(raw_lines)
     for i, raw in enumerate(raw_lines):
         if not raw.strip():
@@ -443,6 +467,7 @@ def prepare_resume(run_dir: str | os.PathLike, *, retry_errors: bool = False) ->
     run_dir = Path(run_dir)
     if not run_dir.is_dir():
         raise RunFormatError(f"{run_dir}: not a run directory (it does not exist)")
+    unpack(run_dir)
     trials_path = run_dir / TRIALS_FILE
     attempts_path = run_dir / ATTEMPTS_FILE
 
