@@ -251,8 +251,8 @@ def _zip_directory(data, max_members: int) -> None:
         raise WireFormatError("payload is not an .npz archive (truncated zip end record)")
     entries, cd_size = struct.unpack("<H", rec[10:12])[0], struct.unpack("<I", rec[12:16])[0]
     if entries == 0xFFFF or cd_size == 0xFFFFFFFF:
-        raise WireFormatError("payload is a zip64 archive with too many members (the wire format's archives "
-                              "hold at most {} arrays)".format(max_members))
+        raise WireFormatError("payload is a zip64 archive with too many members, over the limit of {} "
+                              "arrays".format(max_members))
     if entries > max_members:
         raise WireFormatError("payload has {} members, over the limit of {} arrays".format(entries, max_members))
     if cd_size > max_members * (46 + 2 * _MAX_MEMBER_NAME_CHARS + 64):
@@ -1063,6 +1063,8 @@ class DetectorServer:
         self._log_lock = threading.Lock()
         self._log_window = (time.monotonic(), 0, 0)  # window start, lines, suppressed
         self._reserve_fd = None
+        self._fd_cap = limits.max_connections  # lowered when the descriptor limit is met first
+        b"sbgw".decode("cp437")  # zipfile's codec for member names, imported now, not when descriptors run out
         self.failure = None  # the exception that stopped the server, if any
         self.requests = 0  # DETECT requests answered (grasps or error)
         self.refused = 0  # connections refused or closed to make room
@@ -1288,7 +1290,7 @@ class DetectorServer:
     def _admit(self, sock, peer) -> None:
         who = "{}:{}".format(peer[0], peer[1]) if isinstance(peer, tuple) and len(peer) >= 2 else str(peer)
         c = _Conn(sock, who)
-        cap = self.limits.max_connections
+        cap = min(self.limits.max_connections, self._fd_cap)
         victim = None
         with self._conns_lock:
             full = sum(not x.evicted for x in self._conns) >= cap
@@ -1314,15 +1316,31 @@ class DetectorServer:
             self._threads = [x for x in self._threads if x.is_alive()] + [t]
 
     def _no_room(self, exc: OSError) -> None:
-        """accept() ran out of descriptors (or memory): close the longest-idle connection, or take
-        the waiting one with the reserve descriptor and refuse it; never stop serving."""
+        """accept() ran out of descriptors (or memory): from now on serve at most 16 fewer
+        connections than are open (room for files and sockets the detector opens), closing the
+        longest-idle ones down to that; if none can be closed, take the waiting connection with
+        the reserve descriptor and refuse it. Never stop serving."""
+        victims = []
         with self._conns_lock:
-            victim = self._pick_victim()
-        self._say_client("cannot accept a connection: {} ({})".format(
-            exc.strerror or exc, "closing the longest-idle connection" if victim is not None
-            else "refusing the waiting one"), True)
-        if victim is not None:
-            self._evict(victim, "to free a descriptor")
+            open_now = sum(not x.evicted for x in self._conns)
+            if exc.errno in (errno.EMFILE, errno.ENFILE) and open_now - 16 < self._fd_cap:
+                self._fd_cap = max(1, open_now - 16)
+                lowered = True
+            else:
+                lowered = False
+            while open_now - len(victims) > self._fd_cap or not victims:
+                v = self._pick_victim()
+                if v is None:
+                    break
+                v.evicted = True  # (so that _pick_victim moves on; _evict logs and closes it)
+                victims.append(v)
+        self._say_client("cannot accept a connection: {} with {} connections open; {}{}".format(
+            exc.strerror or exc, open_now, "serving at most {} connections from now on; ".format(self._fd_cap)
+            if lowered else "", "closing {} idle ones".format(len(victims)) if victims else "refusing the waiting one"),
+            True)
+        if victims:
+            for v in victims:
+                self._evict(v, "to free a descriptor")
             time.sleep(0.02)
             return
         if self._reserve_fd is not None:
