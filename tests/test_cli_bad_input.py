@@ -296,3 +296,15 @@ def test_end_to_end_every_trial_errored(bad):
     assert "Traceback" not in p.stderr
     _check_one_line(p.stderr, "every trial errored")
     assert "(N, 17)" in p.stderr
+
+
+@pytest.mark.slow
+def test_a_run_prints_no_native_banners(tmp_path):
+    """PyBullet's import and connect banners and the EGL plugin's vendor lines stay off the terminal."""
+    p = _run(["trials", "isolated", "--detector", "antipodal", "--trials", "1", "--workers", "1",
+              "--out", str(tmp_path / "run"), "--no-report"], module=True)
+    assert p.returncode == 0, p.stderr
+    out = p.stdout + p.stderr
+    for banner in ("pybullet build time", "argv[0]=", "ven = ", "Destroy EGL"):
+        assert banner not in out, f"{banner!r} reached the terminal:\n{out}"
+    assert "SR 100.0%" in out or "SR 0.0%" in out

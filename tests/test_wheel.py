@@ -1,7 +1,8 @@
 """A non-editable install runs a trial: build the wheel, install it in a fresh venv, run from elsewhere.
 
 The venv sees the system's packages (``--system-site-packages``: torch, pybullet, ... are not
-reinstalled) and gets the wheel with ``--no-deps``; the test checks that it imports the wheel's
+reinstalled; when the tests themselves run in a virtual environment, its site-packages are listed
+for the new venv too, since ``--system-site-packages`` sees only the base interpreter's) and gets the wheel with ``--no-deps``; the test checks that it imports the wheel's
 sbgrasp, not the editable one of the repository, and that the assets and protocols it uses are
 the ones the wheel carries (``sbgrasp/_data``).
 """
@@ -55,6 +56,17 @@ def test_wheel_install_runs_a_trial(tmp_path):
     venv = tmp_path / "venv"
     _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", venv], tmp_path, env)
     python = venv / "bin" / "python"
+    if sys.prefix != sys.base_prefix:
+        # pytest runs in a virtual environment: --system-site-packages sees the base interpreter's
+        # packages, not this venv's (torch, pybullet, gymnasium, ...); list them for the new venv too
+        import site
+        import sysconfig
+
+        inner = Path(_run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+                          tmp_path, env).strip().splitlines()[-1])
+        ours = [p for p in dict.fromkeys([*site.getsitepackages(), sysconfig.get_paths()["purelib"]])
+                if Path(p).is_dir()]
+        (inner / "_outer_venv.pth").write_text("".join(f"{p}\n" for p in ours))
     # the system's pip installs into the venv it runs in (no ensurepip needed)
     _run([python, "-m", "pip", "install", "-q", "--no-deps", "--ignore-installed", wheel], tmp_path, env)
 

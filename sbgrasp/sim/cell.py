@@ -159,12 +159,15 @@ class Cell:
         Thumbnails do it as well as full frames, a little faster (the cost is the context's
         first draws, not the pixels); ``tests/test_renderer_warmup.py`` checks the result."""
         if self.camera.renderer == "egl":
+            from sbgrasp.sim.world import quiet_native_output
+
             pb = self.world.pb
-            for _ in range(frames):
-                pb.getCameraImage(16, 9, viewMatrix=self.camera.view_matrix,
-                                  projectionMatrix=self.camera.projection_matrix,
-                                  renderer=pb.ER_BULLET_HARDWARE_OPENGL, flags=pb.ER_NO_SEGMENTATION_MASK,
-                                  shadow=0)
+            with quiet_native_output():  # the plugin names its GL vendor on its first draws ("ven = Mesa/X.org")
+                for _ in range(frames):
+                    pb.getCameraImage(16, 9, viewMatrix=self.camera.view_matrix,
+                                      projectionMatrix=self.camera.projection_matrix,
+                                      renderer=pb.ER_BULLET_HARDWARE_OPENGL, flags=pb.ER_NO_SEGMENTATION_MASK,
+                                      shadow=0)
 
     def _solve_fixed(self, position: np.ndarray, yaw: float) -> np.ndarray:
         T = np.eye(4)

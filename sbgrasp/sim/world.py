@@ -16,8 +16,51 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import pybullet
-from pybullet_utils import bullet_client
+
+def _flush_c_stdio() -> None:
+    """``fflush(NULL)``: write out what C code printed into its stdio buffers (best effort)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):
+        pass
+
+
+@contextlib.contextmanager
+def quiet_native_output(fds: tuple[int, ...] = (1, 2)):
+    """Silence C-level output on ``fds`` (stdout, stderr) inside the block: PyBullet's import and
+    connect banners, the EGL plugin's; best effort. The C library's own buffers are flushed before
+    the descriptors are restored, so buffered banner text cannot surface after the block."""
+    saved = []
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+    except OSError:
+        yield
+        return
+    try:
+        if 1 in fds:
+            sys.stdout.flush()
+        for fd in fds:
+            try:
+                saved.append((fd, os.dup(fd)))
+                os.dup2(devnull, fd)
+            except OSError:
+                pass
+        yield
+    finally:
+        _flush_c_stdio()
+        for fd, copy in saved:
+            try:
+                os.dup2(copy, fd)
+            finally:
+                os.close(copy)
+        os.close(devnull)
+
+
+with quiet_native_output():  # pybullet prints its build time when imported
+    import pybullet
+from pybullet_utils import bullet_client  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -61,7 +104,8 @@ class World:
     def __init__(self, physics: PhysicsConfig | None = None, gui: bool = False):
         self.physics = physics or PhysicsConfig()
         self.gui = gui
-        self.pb = bullet_client.BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
+        with quiet_native_output():  # the connect banner ("argv[0]=")
+            self.pb = bullet_client.BulletClient(connection_mode=pybullet.GUI if gui else pybullet.DIRECT)
         self._closed = False
         self.sim_time_s = 0.0
         self.steps = 0
@@ -222,7 +266,8 @@ class World:
     def close(self) -> None:
         if not self._closed:
             try:
-                self.pb.disconnect()
+                with quiet_native_output():  # the EGL plugin's "Destroy EGL OpenGL window."
+                    self.pb.disconnect()
             except pybullet.error:
                 pass
             self._closed = True
@@ -238,35 +283,6 @@ class World:
             self.close()
         except Exception:
             pass
-
-
-@contextlib.contextmanager
-def quiet_native_output(fds: tuple[int, ...] = (1, 2)):
-    """Silence C-level output on ``fds`` (stdout, stderr) inside the block: PyBullet's connect
-    banner, the EGL plugin's; best effort."""
-    saved = []
-    try:
-        devnull = os.open(os.devnull, os.O_WRONLY)
-    except OSError:
-        yield
-        return
-    try:
-        if 1 in fds:
-            sys.stdout.flush()
-        for fd in fds:
-            try:
-                saved.append((fd, os.dup(fd)))
-                os.dup2(devnull, fd)
-            except OSError:
-                pass
-        yield
-    finally:
-        for fd, copy in saved:
-            try:
-                os.dup2(copy, fd)
-            finally:
-                os.close(copy)
-        os.close(devnull)
 
 
 def pose_matrix(position, orientation_xyzw, pb=pybullet) -> np.ndarray:
