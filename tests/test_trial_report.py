@@ -249,3 +249,13 @@ def test_trials_layer_never_imports_the_simulator():
             "bad = [m for m in sys.modules if m.split('.')[0] in ('pybullet', 'torch') or m.startswith('sbgrasp.sim')]; "
             "assert not bad, bad")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_reports_show_only_their_kinds_settings():
+    from sbgrasp.trials.protocol import Protocol, fields_of_kind
+
+    iso = fields_of_kind(Protocol(name="i", kind="isolated").to_dict(), "isolated")
+    clu = fields_of_kind(Protocol(name="c", kind="clutter").to_dict(), "clutter")
+    assert "poses_per_object" in iso and not {"layout", "num_objects", "scenes", "max_attempts"} & set(iso)
+    assert {"layout", "num_objects", "scenes"} <= set(clu) and "poses_per_object" not in clu
+    assert "objects" in iso and "objects" in clu and "noise" in iso and "noise" in clu

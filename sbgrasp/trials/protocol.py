@@ -126,6 +126,20 @@ class Protocol:
         return dataclasses.replace(self, **{k: v for k, v in kw.items() if v is not None})
 
 
+#: the fields that matter to one kind of protocol only (a report of the other kind leaves them out)
+KIND_FIELDS = {
+    "isolated": ("objects", "poses_per_object", "attempts_per_trial", "trial_order"),
+    "clutter": ("objects", "scenes", "num_objects", "max_attempts", "layout", "skip_repeated_failures",
+                "repeat_distance_m", "repeat_angle_deg", "max_consecutive_failures"),
+}
+
+
+def fields_of_kind(d: dict, kind: str | None) -> dict:
+    """A protocol dict less the fields that only the other kind uses (and its name, kind, seed)."""
+    other = [f for k, fs in KIND_FIELDS.items() if k != kind for f in fs if f not in KIND_FIELDS.get(kind, ())]
+    return {k: v for k, v in d.items() if k not in ("name", "kind", "seed", *other)}
+
+
 LAYOUTS = ("pile", "packed")  # sbgrasp.sim.scenes.LAYOUTS (not imported: this module stays simulator-free)
 SELECTS = ("top", "top_reachable")
 SETTINGS_SECTIONS = ("camera", "physics", "gripper", "attempt")

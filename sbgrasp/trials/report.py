@@ -343,7 +343,9 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
     hl = config_highlights(config)
     if hl:
         header.append("**Settings:** " + ", ".join(f"{k} {v}" for k, v in hl))
-    other = {k: v for k, v in proto.items() if k not in ("name", "kind", "seed")}
+    from sbgrasp.trials.protocol import fields_of_kind
+
+    other = fields_of_kind(proto, kind)
     if other:
         header.append("**Protocol settings:** " + ", ".join(f"{k}={short(v, 40)}" for k, v in sorted(other.items())))
     blocks.append(("list", header))
@@ -405,7 +407,7 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
                             f"mean largest displacement {dist['mean_max_disturbance_m'] * 1000:.1f} mm; "
                             f"{dist['objects_fallen']} object(s) left the table."))
     extras = []
-    if summary.get("end_reasons"):
+    if summary.get("end_reasons") and kind == "clutter":
         extras.append("scenes ended by: " + ", ".join(f"{k} {v}" for k, v in summary["end_reasons"].items()))
     if summary.get("skipped_repeats"):
         extras.append(f"{summary['skipped_repeats']} candidate(s) skipped as repeats of a failed grasp")
