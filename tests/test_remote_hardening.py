@@ -366,8 +366,10 @@ def test_serve_detector_exits_non_zero_when_the_server_cannot_go_on():
     try:
         line = proc.stdout.readline()
         port = int(re.search(r":(\d+): run with", line).group(1))
-        with pytest.raises(RemoteDetectorError):  # the server closes every connection as it stops
+        try:  # the server closes every connection as it stops (the reply may or may not get out first)
             RemoteDetector("127.0.0.1", port, timeout_s=60, retry_delay_s=0.05).detect(obs())
+        except RemoteDetectorError:
+            pass
         _, err = proc.communicate(timeout=60)
     finally:
         proc.kill()
@@ -431,6 +433,11 @@ def test_requests_over_the_stated_limits_are_refused_with_the_reason():
         k, err = ask(s, rs.KIND_DETECT, detect_payload(obs(2048, 2048)))
         assert k == rs.KIND_ERROR and rs.text(err, "error_kind") == "protocol"
         assert "2048 x 2048 = 4194304 pixels, over this server's max_image_pixels=2304000" in rs.text(err, "message")
+        assert "not read" in rs.text(err, "message") and s.recv(10) == b""  # refused from its first 4 KiB
+        s = raw(srv.port)
+        late = {"padding": np.zeros(1000), **rs.encode_observation(obs(2000, 1200))}  # depth_m after 8 KB
+        k, err = ask(s, rs.KIND_DETECT, rs.pack_payload(late))
+        assert "2000 x 1200 = 2400000 pixels" in rs.text(err, "message")  # found by the full parse
         k, err = ask(s, rs.KIND_DETECT, detect_payload(obs(workspace=((-100, -100, 0), (100, 100, 1)))))
         assert "spans 200 m on its longest axis, over this server's max_workspace_extent_m=2 m" in \
             rs.text(err, "message")
@@ -446,13 +453,19 @@ def test_requests_over_the_stated_limits_are_refused_with_the_reason():
 
 
 def _flood(port: int, o, stop_at: float, results: list) -> None:
+    """Send ``o`` back to back until ``stop_at``, reconnecting whenever the server closes."""
     payload = detect_payload(o)
-    s = raw(port)
-    s.settimeout(60)
+    s = None
     while time.monotonic() < stop_at:
-        k, a = ask(s, rs.KIND_DETECT, payload)
-        results.append(rs.text(a, "error_type") if k == rs.KIND_ERROR else "grasps")
-    s.close()
+        try:
+            s = s or raw(port)
+            s.settimeout(60)
+            k, a = ask(s, rs.KIND_DETECT, payload)
+            results.append(rs.text(a, "error_type") if k == rs.KIND_ERROR else "grasps")
+        except (ConnectionError, OSError):
+            s = None
+    if s is not None:
+        s.close()
 
 
 @pytest.mark.slow

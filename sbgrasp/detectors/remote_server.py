@@ -327,6 +327,50 @@ def _read_npy(f, key: str, max_header_bytes: int, budget: int):
     return arr, nbytes
 
 
+def peek_depth_shape(head) -> tuple | None:
+    """The shape of the ``depth_m`` member from the first bytes of a payload (np.savez writes it
+    near the start), or None when those bytes do not show it; lets the server refuse an image
+    over its limit before receiving the rest."""
+    head = bytes(head)
+    off = 0
+    for _ in range(8):
+        if head[off:off + 4] != b"PK\x03\x04" or off + 30 > len(head):
+            return None
+        flags, csize, nlen, xlen = (struct.unpack("<H", head[off + 6:off + 8])[0],
+                                    struct.unpack("<I", head[off + 18:off + 22])[0],
+                                    *struct.unpack("<HH", head[off + 26:off + 30]))
+        name = head[off + 30:off + 30 + nlen]
+        start = off + 30 + nlen + xlen
+        if name == b"depth_m.npy":
+            npy = head[start:]
+            if npy[:6] != _NPY_MAGIC or len(npy) < 10:
+                return None
+            hlen, skip = (struct.unpack("<H", npy[8:10])[0], 10) if npy[6] == 1 else \
+                (struct.unpack("<I", npy[8:12])[0], 12)
+            if skip + hlen > len(npy) or hlen > DEFAULT_MAX_NPY_HEADER_BYTES:
+                return None
+            try:
+                shape = ast.literal_eval(npy[skip:skip + hlen].decode("latin1")).get("shape")
+            except Exception:  # noqa: BLE001 - malformed: the full parse will say why
+                return None
+            ok = isinstance(shape, tuple) and len(shape) == 2 and all(type(x) is int and x >= 0 for x in shape)
+            return shape if ok else None
+        if flags & 0x8:  # sizes after the data: cannot skip ahead
+            return None
+        if csize == 0xFFFFFFFF:  # zip64 (np.savez): the sizes are in the extra field
+            extra, i, csize = head[off + 30 + nlen:start], 0, None
+            while i + 4 <= len(extra):
+                tag, size = struct.unpack("<HH", extra[i:i + 4])
+                if tag == 1 and size >= 16:
+                    csize = struct.unpack("<Q", extra[i + 12:i + 20])[0]
+                    break
+                i += 4 + size
+            if csize is None:
+                return None
+        off = start + csize
+    return None
+
+
 def unpack_payload(payload, max_bytes: int | None = None, max_members: int = DEFAULT_MAX_MEMBERS,
                    max_header_bytes: int = DEFAULT_MAX_NPY_HEADER_BYTES) -> dict:
     """The arrays of a ``.npz`` payload, read without numpy's loader and never unpickling.
@@ -1433,7 +1477,14 @@ class DetectorServer:
                 try:
                     version, kind, n = parse_header(recv_exact(sock, HEADER_BYTES, deadline, first), limit)
                     if version == SBGRASP_WIRE_VERSION:
-                        payload = recv_exact(sock, n, deadline) if n else b""
+                        payload = b""
+                        if c.hello and kind == KIND_DETECT and n > 4096:
+                            payload = recv_exact(sock, 4096, deadline)
+                            shape = peek_depth_shape(payload)
+                            if shape is not None and shape[0] * shape[1] > L.max_image_pixels:
+                                self._refuse_early(c, shape)
+                                return
+                        payload = recv_exact(sock, n, deadline, payload) if n else b""
                 except MessageTooLarge as exc:
                     why = str(exc) if c.hello else "{} before the handshake (max_hello_bytes)".format(exc)
                     self._say_client("client {}: {}; closing the connection".format(who, why))
@@ -1489,6 +1540,16 @@ class DetectorServer:
             with self._conns_lock:
                 self._conns.discard(c)
             self._close_quietly(sock)
+
+    def _refuse_early(self, c: _Conn, shape: tuple) -> None:
+        """Refuse an image over max_image_pixels from its header, without receiving the rest."""
+        H, W = shape
+        msg = ("request refused: the depth image is {} x {} = {} pixels, over this server's max_image_pixels={} "
+               "(stated in its HELLO reply); the rest of the message was not read and the connection is "
+               "closed".format(W, H, H * W, self.limits.max_image_pixels))
+        self._say_client("client {}: {}".format(c.who, msg))
+        self._send_error(c, msg, "LimitExceeded", "protocol")
+        self._linger_close(c.sock)
 
     def _linger_close(self, sock) -> None:
         """Close after an error reply without resetting it away: stop writing, drain briefly."""
