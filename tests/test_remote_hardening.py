@@ -806,3 +806,87 @@ def test_serve_detector_flags_are_checked(tmp_path, capsys):
             sys.exit(main(["serve-detector", "antipodal", "--port", "0", *argv]))
         assert ei.value.code == 2, argv
         assert fragment in capsys.readouterr().err, argv
+
+
+# ----------------------------------------------------------------------------- a real run under attack
+
+
+def _attacks(port: int, stop_at: float, counts: dict) -> list:
+    """Threads that attack the server until ``stop_at``: idle sockets, garbage, a zip bomb, log
+    injection, HELLO floods and 2048 x 2048 floods (each also reconnects when closed)."""
+    bomb = io.BytesIO()
+    np.savez_compressed(bomb, depth_m=np.zeros(2 ** 22, np.float32))
+    big = detect_payload(obs(2048, 2048))
+
+    def idle():
+        socks = idle_sockets(port, 80)
+        while time.monotonic() < stop_at:
+            time.sleep(0.1)
+        for s in socks:
+            s.close()
+
+    def hostile(payloads):
+        while time.monotonic() < stop_at:
+            try:
+                s = raw(port, client=np.array("x\n\x1b[2J" * 50))
+                s.settimeout(10)
+                for p in payloads:
+                    ask(s, rs.KIND_DETECT, p)
+                    counts["refused"] = counts.get("refused", 0) + 1
+                s.close()
+            except (ConnectionError, OSError, rs.WireFormatError):
+                counts["closed"] = counts.get("closed", 0) + 1
+
+    def garbage():
+        while time.monotonic() < stop_at:
+            try:
+                s = socket.create_connection(("127.0.0.1", port), timeout=5)
+                s.sendall(b"GET / HTTP/1.1\r\n\r\n" + b"\0" * 100)
+                s.recv(10)
+                s.close()
+            except OSError:
+                pass
+            time.sleep(0.01)
+    threads = [threading.Thread(target=idle), threading.Thread(target=garbage),
+               threading.Thread(target=hostile, args=([bomb.getvalue(), _empty_members_zip(3000), b"PK\x03\x04junk"],)),
+               threading.Thread(target=hostile, args=([big],))]
+    for t in threads:
+        t.start()
+    return threads
+
+
+@pytest.mark.slow
+def test_a_real_trial_run_through_the_server_loses_nothing_under_attack(tmp_path):
+    """Goal: every attack gets a clear refusal, the server stays up, and a trial run that uses it
+    at the same time gives the outcomes of the in-process detector, trial by trial."""
+    from sbgrasp.trials.protocol import Protocol
+    from sbgrasp.trials.results import load_run
+    from sbgrasp.trials.runner import RunOptions, run_trials
+
+    from sbgrasp.detectors.serving import serve_spec
+
+    proto = Protocol(name="attacked", kind="isolated", seed=2022, objects=("fork", "dice"), poses_per_object=2)
+    local = run_trials(proto, "baseline", RunOptions(out_dir=str(tmp_path / "local"), progress=False, report=False))
+    srv = serve_spec("baseline", port=0, quiet=True, background=True,
+                     limits=rs.ServerLimits(max_connections=32, handshake_timeout_s=2.0))
+    counts: dict = {}
+    try:
+        threads = _attacks(srv.port, time.monotonic() + 25, counts)
+        remote = run_trials(proto, f"remote:127.0.0.1:{srv.port}",
+                            RunOptions(out_dir=str(tmp_path / "remote"), progress=False, report=False))
+        for t in threads:
+            t.join(60)
+        assert srv.running and srv.failure is None
+    finally:
+        srv.close()
+
+    def outcomes(out):
+        return [(a["trial"], a["attempt"], a["outcome"], a["candidates"]) for a in load_run(out).attempts]
+
+    def grasps(out):
+        return np.array([a["grasp"] for a in load_run(out).attempts], dtype=float)
+    assert remote["trials_errored"] == 0 and remote["trials"] == local["trials"] == 4
+    assert outcomes(tmp_path / "remote") == outcomes(tmp_path / "local")
+    # (the served network runs on the server's worker thread, in this process: scores agree to ~1e-7)
+    assert np.allclose(grasps(tmp_path / "remote"), grasps(tmp_path / "local"), atol=1e-6)
+    assert counts.get("refused", 0) + counts.get("closed", 0) > 10, counts
