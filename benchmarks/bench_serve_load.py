@@ -248,7 +248,8 @@ def main(argv=None) -> int:
         if sys.platform.startswith("linux"):
             out["fd"] = g = fd_goal()
             print(f"goal, 128-descriptor limit + 200 idle sockets: answered={g['answered']}, server alive="
-                  f"{g['server_alive']}" + (f", {g['latency_ms']:.1f} ms" if "latency_ms" in g else f" ({g.get('error')})"))
+                  f"{g['server_alive']}"
+                  + (f", {g['latency_ms']:.1f} ms" if "latency_ms" in g else f" ({g.get('error')})"))
             out["memory"] = g = memory_goal()
             print(f"goal, 8 stalled headers declaring 64 MiB: resident memory {g['rss_before_mb']:.0f} -> "
                   f"{g['rss_after_mb']:.0f} MB (+{g['grown_mb']:.1f} MB; goal < 100 MB)")

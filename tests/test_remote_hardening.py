@@ -477,7 +477,8 @@ def test_a_well_formed_request_is_answered_within_10_s_while_two_clients_send_20
     slow = Slow(s_per_mpx=5.0)
     lim = rs.ServerLimits(max_image_pixels=4096 ** 2, max_workspace_extent_m=500.0, max_detect_s=2.0) if raised \
         else rs.ServerLimits()
-    big = obs(2048, 2048, workspace=((-100, -100, 0), (100, 100, 1)) if raised else ((0.25, -0.25, 0), (0.75, 0.25, .35)))
+    box = ((-100, -100, 0), (100, 100, 1)) if raised else ((0.25, -0.25, 0), (0.75, 0.25, 0.35))
+    big = obs(2048, 2048, workspace=box)
     with start(slow, limits=lim) as srv:
         results = [[], []]
         stop_at = time.monotonic() + 4.5
@@ -569,7 +570,8 @@ def test_client_text_reaches_the_log_escaped_truncated_and_rate_limited():
     first = [x for x in lines if "evil" in x][0]
     with start(Fake(), log=lines.append) as srv:  # a 4 MB name is refused before the handshake
         s = socket.create_connection(("127.0.0.1", srv.port), timeout=10)
-        k, err = ask(s, rs.KIND_HELLO, rs.pack_payload({"wire_version": np.int64(1), "client": np.array("B" * 2 ** 20)}))
+        huge = rs.pack_payload({"wire_version": np.int64(1), "client": np.array("B" * 2 ** 20)})
+        k, err = ask(s, rs.KIND_HELLO, huge)
         assert k == rs.KIND_ERROR and "max_hello_bytes" in rs.text(err, "message")
         assert not any("BBBB" in x for x in lines)
     assert "evil\\n[sbgrasp serve]" in first and "\\x1b[2J" in first and "...(+" in first
@@ -732,7 +734,8 @@ def test_deep_stats_and_other_malformed_replies_are_clear_errors_naming_the_serv
     for reply, fragment in cases:
         srv = broken_server(reply)
         try:
-            with pytest.raises(RemoteProtocolError, match=rf"GRASPS reply from 127\.0\.0\.1:{srv.port}: .*({fragment})"):
+            where = rf"GRASPS reply from 127\.0\.0\.1:{srv.port}: .*({fragment})"
+            with pytest.raises(RemoteProtocolError, match=where):
                 client(srv.port).detect(obs())
         finally:
             srv.close()

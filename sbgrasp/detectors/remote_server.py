@@ -164,7 +164,8 @@ class ServerLimits:
     def __init__(self, **values):
         unknown = sorted(set(values) - set(self.DEFAULTS))
         if unknown:
-            raise TypeError("unknown server limit(s) {}; known: {}".format(", ".join(unknown), ", ".join(self.__slots__)))
+            raise TypeError("unknown server limit(s) {}; known: {}".format(
+                ", ".join(unknown), ", ".join(self.__slots__)))
         for key in self.__slots__:
             v = values.get(key, self.DEFAULTS[key])
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
