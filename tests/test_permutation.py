@@ -11,15 +11,18 @@ from sbgrasp.trials.stats import cluster_means, paired_permutation_test
 
 
 def _brute_force_p(na, da, nb, db):
+    """Two-sided mid-p by enumeration: twice the smaller tail, ties at half weight."""
     obs = sum(nb) / sum(db) - sum(na) / sum(da)
-    hits = total = 0
+    above = below = tied = total = 0
     for swap in itertools.product((False, True), repeat=len(na)):
         a = [(b_, bd) if s else (a_, ad) for s, a_, ad, b_, bd in zip(swap, na, da, nb, db)]
         b = [(a_, ad) if s else (b_, bd) for s, a_, ad, b_, bd in zip(swap, na, da, nb, db)]
         t = sum(x for x, _ in b) / sum(y for _, y in b) - sum(x for x, _ in a) / sum(y for _, y in a)
-        hits += abs(t) >= abs(obs) - 1e-12
+        tied += abs(t - obs) <= 1e-12
+        above += t > obs + 1e-12
+        below += t < obs - 1e-12
         total += 1
-    return hits / total
+    return min(1.0, 2 * min(above + tied / 2, below + tied / 2) / total)
 
 
 def test_exact_p_matches_brute_force():
@@ -69,7 +72,7 @@ def test_one_sided_alternatives():
     nb, db = [4, 5, 5, 4, 3, 4, 5, 4], [6] * 8
     better = paired_permutation_test(na, da, nb, db, alternative="greater")
     worse = paired_permutation_test(na, da, nb, db, alternative="less")
-    assert better.p == pytest.approx(1 / 256) and worse.p == 1.0
+    assert better.p == pytest.approx(0.5 / 256) and worse.p == pytest.approx(1 - 0.5 / 256)  # mid-p
 
 
 def test_empty_units_are_left_out():
@@ -96,3 +99,20 @@ def test_cluster_means():
     assert ids == ["a", "b", "c"] and means.tolist() == [2.0, 5.0, 2.0]
     with pytest.raises(ValueError):
         cluster_means([1.0], ["a", "b"])
+
+
+def test_interval_and_p_agree_at_ties():
+    """Units with equal outcomes in both runs make p jump at a shift of exactly 0; the interval
+    still holds 0 exactly when p >= 0.05 (a clutter SCR case of that kind, and random ones)."""
+    rng = np.random.default_rng(5)
+    checked = 0
+    for _ in range(300):
+        n = int(rng.integers(17, 45))
+        placed = rng.integers(5, 7, n)
+        q = rng.uniform(0.3, 1.0, n)
+        ra, rb = rng.binomial(placed, q), rng.binomial(placed, np.clip(q + 0.08, 0, 1))
+        r = paired_permutation_test(ra, placed, rb, placed, n_resamples=2000, seed=int(rng.integers(1 << 30)))
+        if 0.02 < r.p < 0.09:
+            checked += 1
+            assert (r.ci[0] <= 0.0 <= r.ci[1]) == (r.p >= 0.05), (r.p, r.ci)
+    assert checked >= 10

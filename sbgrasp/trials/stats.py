@@ -489,10 +489,11 @@ def paired_permutation_test(num_a, den_a, num_b, den_b, *, n_resamples: int = 20
     A unit is a scene (clutter SR: successes / attempts; SCR: objects removed / placed), a pile
     of AP frames (``den`` = 1: the difference of mean pile AP), or a trial. Under H0 the two runs
     are exchangeable within each unit, so each unit's (A, B) pair is swapped or not with
-    probability 1/2; the p-value is the mid-p share of swap patterns whose statistic is more
-    extreme than the observed one (ties, the identity among them, at half weight: units whose two
-    runs are alike make many ties, which the plain share counts in full and so rejects in fewer
-    than alpha of null comparisons; ``benchmarks/bench_calibration.py``). Exact (all 2^n patterns) up to ``exact_max_units`` units, else
+    probability 1/2; the one-sided p-value is the mid-p share of swap patterns whose statistic is
+    beyond the observed one (ties, the identity among them, at half weight: units whose two runs
+    are alike make many ties, which the plain share counts in full and so rejects in fewer than
+    alpha of null comparisons; ``benchmarks/bench_calibration.py``), the two-sided one twice the
+    smaller tail (as :func:`mcnemar_midp`; identical runs give 1). Exact (all 2^n patterns) up to ``exact_max_units`` units, else
     Monte Carlo with ``n_resamples`` seeded patterns (the identity counted, so p > 0).
     The interval inverts the same test: the shifts ``delta`` for which "B - A = delta" (B's
     numerators less ``delta`` times its denominators) is not rejected at ``1 - confidence``; it
@@ -524,25 +525,24 @@ def paired_permutation_test(num_a, den_a, num_b, den_b, *, n_resamples: int = 20
     def p_for(delta: float, alt: str = alternative) -> float:
         t = stats_for(delta)
         obs, tol = t[0], 1e-12        # pattern 0 is the identity (no unit swapped), exact or not
-        if alt == "two-sided":
-            t, obs = np.abs(t), abs(obs)
-        elif alt == "less":
-            t, obs = -t, -obs
-        beyond = np.count_nonzero(t > obs + tol)
         tied = np.count_nonzero(np.abs(t - obs) <= tol)   # the identity among them
-        return float(min(1.0, (beyond + 0.5 * tied) / m))
+        upper = (np.count_nonzero(t > obs + tol) + 0.5 * tied) / m
+        lower = (np.count_nonzero(t < obs - tol) + 0.5 * tied) / m
+        if alt == "two-sided":   # doubled mid-p tail, as the mid-p McNemar test: identical runs give 1
+            return float(min(1.0, 2.0 * min(upper, lower)))
+        return float(min(1.0, lower if alt == "less" else upper))
 
     diff = float(nb.sum() / db.sum() - na.sum() / da.sum())
     p = p_for(0.0)
-    alpha = 1.0 - confidence
+    alpha = round(1.0 - confidence, 12)   # 1 - 0.95 is 0.05000000000000004 in floating point
 
     def edge(direction: float) -> float:
         inside, outside = diff, diff + direction * 2.0   # a ratio difference lies in [-1, 1] for rates
-        if p_for(outside, "two-sided") > alpha:
+        if p_for(outside, "two-sided") >= alpha:     # accepted: p >= alpha (rejected: p < alpha)
             return outside
         for _ in range(40):
             mid = 0.5 * (inside + outside)
-            if p_for(mid, "two-sided") > alpha:
+            if p_for(mid, "two-sided") >= alpha:
                 inside = mid
             else:
                 outside = mid
@@ -551,10 +551,26 @@ def paired_permutation_test(num_a, den_a, num_b, den_b, *, n_resamples: int = 20
         return inside
 
     ci = (edge(-1.0), edge(1.0)) if interval else (math.nan, math.nan)
+    if interval:
+        ci = _consistent_with_zero(ci, diff, p_for(0.0, "two-sided") >= alpha)
     sd = float(np.std(stats_for(0.0)))
     resolvable = (_NORMAL.inv_cdf(1.0 - alpha / 2.0) + _NORMAL.inv_cdf(power)) * sd
     se = math.sqrt(p * (1.0 - p) / m) if method == "monte carlo" else 0.0
     return PermutationResult(diff, p, ci, method, m, se, n, resolvable, confidence, alternative)
+
+
+def _consistent_with_zero(ci: tuple[float, float], diff: float, zero_accepted: bool) -> tuple[float, float]:
+    """Make the interval hold 0 exactly when the test does not reject 0. Ties (units whose two
+    runs are alike) make the p-value jump at a shift of exactly 0, so a bisection can stop a
+    hair's breadth on the wrong side of it: 0 accepted but the edge found just above it (or the
+    reverse); the edge is moved to 0 (or just past it)."""
+    lo, hi = ci
+    if zero_accepted and not lo <= 0.0 <= hi:
+        return (0.0, hi) if lo > 0.0 else (lo, 0.0)
+    if not zero_accepted and lo <= 0.0 <= hi:
+        tiny = math.nextafter(0.0, diff if diff != 0.0 else 1.0)
+        return (tiny, hi) if diff > 0.0 else (lo, tiny)
+    return ci
 
 
 def cluster_means(values, clusters) -> tuple[list, np.ndarray]:
