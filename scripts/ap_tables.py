@@ -10,9 +10,9 @@ grasp files, resumable) and ``OUT/LABEL/report.json`` (the ``eval-ap`` report; a
 report exists is not run again). Then ``OUT/tables.md``: Table 1 (AP_S / AP_M / AP_L and their
 mean per split: top 20, 5 per object) and Table 2 (AP, AP_0.8, AP_0.4 per split: top 50, 10 per
 object), plus ``OUT/tables.json`` with the same numbers and seconds per frame. ``--pair A,B``
-adds B - A for AP / AP_S / AP_M / AP_L over all test frames, paired frame by frame, with a
-two-sided sign-flip permutation p-value (the regression check's test), and the ratio of mean
-AP_S (B / A) with a paired bootstrap interval over frames.
+adds B - A for AP / AP_S / AP_M / AP_L over the test piles (per-pile means), with a two-sided
+pile-swap permutation p-value (the test of the results tables and the regression check), and the
+ratio of mean AP_S (B / A) with the interval of the inverted test.
 """
 
 from __future__ import annotations
@@ -77,26 +77,34 @@ def tables(rows: list[tuple[str, dict]], notes: dict[str, str]) -> str:
 
 
 def pair_rows(reports: dict, pairs: list[str]) -> list[str]:
-    from sbgrasp.trials.stats import bootstrap_ratio_ci, sign_flip_p
+    """B - A over the test piles (the mean of each pile's views: views of one pile are not
+    independent), two-sided pile-swap permutation p, and the ratio of mean AP_S with the interval
+    that inverts the same test (as the results tables: :mod:`sbgrasp.experiments.render`)."""
+    import numpy as np
 
-    lines = ["", "## Paired differences (all test frames, B - A; two-sided sign-flip p)", "",
-             "AP_S B / A: the ratio of mean AP_S, with a paired bootstrap 95 % interval over frames", "",
-             "| B vs A | AP | AP_S | AP_M | AP_L | AP_S B / A [95 % CI] |", "|---|---|---|---|---|---|"]
+    from sbgrasp.experiments.render import ap_piles, ratio_interval
+    from sbgrasp.trials.stats import paired_permutation_test
+
+    lines = ["", "## Paired differences (test piles, B - A; two-sided pile-swap permutation p)", "",
+             "AP_S B / A: the ratio of mean AP_S, with the 95 % interval of the inverted pile-swap test", "",
+             "| B vs A | piles | AP | AP_S | AP_M | AP_L | AP_S B / A [95 % CI] |", "|---|---|---|---|---|---|---|"]
     for pair in pairs:
         a, b = pair.split(",")
         if reports[a].get("data_dir") != reports[b].get("data_dir"):
             raise SystemExit(f"--pair {pair}: the two reports were scored on different datasets "
                              f"({reports[a].get('data_dir')} vs {reports[b].get('data_dir')})")
-        fa = {(f["scene_id"], f["frame"]): f for f in reports[a]["per_frame"]}
-        fb = {(f["scene_id"], f["frame"]): f for f in reports[b]["per_frame"]}
-        keys = sorted(set(fa) & set(fb))
-        cells = []
+        pa, pb = ap_piles(reports[a]), ap_piles(reports[b])
+        keys = sorted(set(pa) & set(pb))
+        cells = [str(len(keys))]
         for fig in ("AP", "AP_S", "AP_M", "AP_L"):
-            d = [fb[k][fig] - fa[k][fig] for k in keys]
-            p = sign_flip_p(d, alternative="two-sided")
-            cells.append(f"{sum(d) / len(d):+.1f} (p {p:.3f})")
-        r, lo, hi = bootstrap_ratio_ci([fb[k]["AP_S"] for k in keys], [fa[k]["AP_S"] for k in keys])
-        cells.append(f"{r:.2f} [{lo:.2f}, {hi:.2f}]")
+            va = np.array([pa[k][fig] for k in keys])
+            vb = np.array([pb[k][fig] for k in keys])
+            r = paired_permutation_test(va, np.ones_like(va), vb, np.ones_like(vb), interval=False)
+            cells.append(f"{r.diff:+.1f} (p {r.p:.3f})")
+        va = np.array([pa[k]["AP_S"] for k in keys])
+        vb = np.array([pb[k]["AP_S"] for k in keys])
+        lo, hi = ratio_interval(va, vb)
+        cells.append(f"{vb.mean() / va.mean():.2f} [{lo:.2f}, {hi:.2f}]" if va.mean() > 0 else "n/a")
         lines.append(f"| {b} vs {a} | " + " | ".join(cells) + " |")
     return lines
 

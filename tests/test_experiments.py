@@ -142,3 +142,16 @@ def test_committed_tables_match_their_runs():
     from sbgrasp.experiments.commands import render_cmd
 
     assert render_cmd(argparse.Namespace(specs=[], check=True, readme=None)) == 0
+
+
+def test_committed_clutter_gain_analysis_matches_its_runs(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = tmp_path / "clutter_gain.md"
+    subprocess.run([sys.executable, str(root / "scripts" / "clutter_gain.py"), "--out", str(out)], check=True,
+                   capture_output=True, cwd=root)
+    committed = root / "docs" / "results" / "analysis" / "clutter_gain.md"
+    assert out.read_text() == committed.read_text(), "re-run scripts/clutter_gain.py --out " + str(committed)

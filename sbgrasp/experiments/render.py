@@ -174,7 +174,7 @@ def _comparisons(spec: ExperimentSpec, loaded: dict) -> list[dict]:
     return out
 
 
-def _ap_piles(report: dict) -> dict:
+def ap_piles(report: dict) -> dict:
     """(split, scene_id) -> {figure: mean over the pile's views}."""
     rows: dict = {}
     for f in report.get("per_frame", []):
@@ -182,7 +182,7 @@ def _ap_piles(report: dict) -> dict:
     return {k: {fig: float(np.mean([r.get(fig, 0.0) for r in v])) for fig in AP_FIGURES} for k, v in rows.items()}
 
 
-def _ratio_interval(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
+def ratio_interval(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> tuple[float, float]:
     """Interval of mean(b) / mean(a) by inverting the pile-swap test of ``b - r a`` (Fieller-like):
     the ratios r for which the mean of ``b - r a`` is not shown to differ from 0."""
     from sbgrasp.trials.stats import paired_permutation_test
@@ -229,7 +229,7 @@ def _ap(spec: ExperimentSpec) -> tuple[list, list, list]:
             problems.append(f"AP {label}: {_rel(path, spec)} holds {rep.get('detector')!r}, the spec says {det!r}")
         if rep.get("dataset") not in (None, spec.ap.dataset):
             problems.append(f"AP {label}: dataset {rep.get('dataset')!r}, the spec says {spec.ap.dataset!r}")
-        piles[label] = _ap_piles(rep)
+        piles[label] = ap_piles(rep)
         ov = rep.get("overall", {})
         row = {"label": label, "detector": det, "frames": len(rep.get("per_frame", [])), "piles": len(piles[label]),
                "AP": ov.get("standard", {}).get("AP"), **{k: ov.get("scale", {}).get(k) for k in AP_FIGURES[1:]}}
@@ -260,7 +260,7 @@ def _ap(spec: ExperimentSpec) -> tuple[list, list, list]:
                     "resolvable_80": r.resolvable, "n_units": r.n_units, "unit": "AP points"}
             if fig == "AP_S":
                 comp["ratio"] = float(vb.mean() / va.mean()) if va.mean() > 0 else None
-                comp["ratio_ci95"] = list(_ratio_interval(va, vb))
+                comp["ratio_ci95"] = list(ratio_interval(va, vb))
             comps.append(comp)
     return rows, comps, problems
 
