@@ -117,16 +117,6 @@ def test_update_new_quality_takes_the_run_quality_and_still_merges_speed(tmp_pat
     assert out["speed"]["probes"]["a"]["ratio"] == 4.0 and out["speed"]["merged_from"] == ["old", "new"]
 
 
-def test_sign_flip_p():
-    from sbgrasp.trials.stats import sign_flip_p
-
-    assert sign_flip_p([0.0, 0.0]) == 1.0
-    assert sign_flip_p([-1.0] * 5) == pytest.approx(1 / 32)
-    assert sign_flip_p([1.0] * 5) == 1.0
-    assert 0.3 < sign_flip_p([-1.0, 1.0, -2.0, 2.0]) < 0.8
-    assert sign_flip_p([-1.0] * 20) < 1e-3  # Monte Carlo branch
-
-
 def _ap_fig(values, dataset_hash="h", views=1):
     """AP figures of ``len(values)`` frames, ``views`` consecutive frames per pile (scene)."""
     frames = [{"scene_id": f"s{i // views}", "frame": i % views, "AP": v, "AP_S": v / 2, "AP_M": v, "AP_L": v}

@@ -13,8 +13,6 @@ from sbgrasp.trials.stats import (
     mcnemar_exact,
     mcnemar_midp,
     mcnemar_power,
-    paired_bootstrap,
-    paired_bootstrap_ratio,
     two_proportion_test,
     wilson_interval,
 )
@@ -86,80 +84,6 @@ def _paired_normal(seed=0, n=200, shift=0.3):
     return a, b
 
 
-def test_paired_bootstrap_covers_true_difference():
-    a, b = _paired_normal()
-    diff, lo, hi, p = paired_bootstrap(a, b, n_boot=5000, seed=1)
-    assert diff == pytest.approx(float(np.mean(b) - np.mean(a)))
-    assert lo < 0.3 < hi
-    assert lo > 0.0 and p < 0.001
-    # the percentile interval is close to the normal-theory one for a mean difference
-    se = np.std(b - a, ddof=1) / math.sqrt(a.size)
-    assert hi - lo == pytest.approx(2 * 1.96 * se, rel=0.1)
-
-
-def test_paired_bootstrap_is_deterministic_and_seeded():
-    a, b = _paired_normal(seed=3, n=50)
-    r1 = paired_bootstrap(a, b, seed=7)
-    r2 = paired_bootstrap(list(a), list(b), seed=7)
-    r3 = paired_bootstrap(a, b, seed=8)
-    assert r1 == r2
-    assert r1[0] == r3[0] and r1[1:3] != r3[1:3]
-
-
-def test_paired_bootstrap_no_difference():
-    x = np.array([1.0, 0.0, 1.0, 1.0, 0.0])
-    diff, lo, hi, p = paired_bootstrap(x, x)
-    assert (diff, lo, hi, p) == (0.0, 0.0, 0.0, 1.0)
-
-
-def test_paired_bootstrap_non_vectorised_stat_and_errors():
-    a, b = _paired_normal(seed=4, n=30)
-    diff, lo, hi, _ = paired_bootstrap(a, b, stat=lambda x: float(np.median(x)), n_boot=300)
-    assert diff == pytest.approx(np.median(b) - np.median(a))
-    assert lo <= diff <= hi
-    with pytest.raises(ValueError):
-        paired_bootstrap([1, 2], [1])
-    with pytest.raises(ValueError):
-        paired_bootstrap([], [])
-
-
-def test_paired_bootstrap_coverage_of_binary_outcomes():
-    """Paired success indicators, true difference 0.2: the 95 % interval covers it most of the time."""
-    rng = np.random.default_rng(11)
-    covered = 0
-    reps = 60
-    for r in range(reps):
-        u = rng.random(60)
-        a = (u < 0.5).astype(float)
-        b = (u < 0.7).astype(float)
-        _, lo, hi, _ = paired_bootstrap(a, b, n_boot=1000, seed=r)
-        covered += lo <= 0.2 <= hi
-    assert covered / reps >= 0.85
-
-
-def test_paired_bootstrap_ratio_hand_example():
-    # scenes: successes / attempts per run
-    sa, na = [4, 6, 2], [6, 7, 8]
-    sb, nb = [5, 6, 5], [5, 6, 6]
-    diff, lo, hi, p = paired_bootstrap_ratio(sa, na, sb, nb, n_boot=2000, seed=0)
-    assert diff == pytest.approx(16 / 17 - 12 / 21)
-    assert lo <= diff <= hi
-    assert paired_bootstrap_ratio(sa, na, sb, nb, n_boot=2000, seed=0) == (diff, lo, hi, p)
-
-
-def test_paired_bootstrap_ratio_equals_mean_bootstrap_with_unit_denominators():
-    a, b = _paired_normal(seed=5, n=40)
-    ones = np.ones(40)
-    assert paired_bootstrap_ratio(a, ones, b, ones, seed=2) == pytest.approx(paired_bootstrap(a, b, seed=2))
-
-
-def test_paired_bootstrap_ratio_handles_zero_denominators():
-    # one scene has no attempts in run A (e.g. empty scene); resamples of only that scene are dropped
-    diff, lo, hi, p = paired_bootstrap_ratio([0, 3], [0, 4], [1, 4], [1, 4], n_boot=500)
-    assert diff == pytest.approx(5 / 5 - 3 / 4)
-    assert all(math.isfinite(v) for v in (lo, hi, p))
-
-
 def test_bootstrap_ratio_ci():
     rng = np.random.default_rng(0)
     den = rng.integers(5, 7, size=100)
@@ -194,46 +118,6 @@ def test_two_proportion_test_z():
         two_proportion_test(1, 2, 1, 2, method="bogus")
 
 
-def test_paired_bootstrap_ratio_one_sided():
-    from sbgrasp.trials.stats import paired_bootstrap_ratio
-
-    # B worse on every scene: no resample has B >= A
-    diff, lo, hi, p = paired_bootstrap_ratio([4, 4, 4, 4], [5, 5, 5, 5], [1, 1, 1, 1], [5, 5, 5, 5],
-                                             alternative="less")
-    assert diff == pytest.approx(-0.6) and p == 0.0 and hi < 0
-    assert paired_bootstrap_ratio([4] * 4, [5] * 4, [1] * 4, [5] * 4, alternative="greater")[3] == 1.0
-    # identical runs: no evidence either way
-    assert paired_bootstrap_ratio([2, 3], [4, 4], [2, 3], [4, 4], alternative="less")[3] == 1.0
-    # the one-sided p and the interval come from the same resamples: p < 0.025 <=> upper bound < 0
-    rng = np.random.default_rng(5)
-    for _ in range(20):
-        den = rng.integers(3, 9, size=12)
-        a, b = rng.binomial(den, 0.6), rng.binomial(den, 0.45)
-        _, lo, hi, p = paired_bootstrap_ratio(a, den, b, den, alternative="less")
-        two = paired_bootstrap_ratio(a, den, b, den)[3]
-        assert (hi < 0) == (two < 0.05)
-        assert p <= two
-    with pytest.raises(ValueError):
-        paired_bootstrap_ratio([1], [2], [1, 2], [2, 2])
-    with pytest.raises(ValueError):
-        paired_bootstrap_ratio([1], [2], [1], [2], alternative="sideways")
-
-
-def test_paired_bootstrap_ratio_one_sided_is_calibrated_under_the_null():
-    """With 10 scenes (the size of the ci suite's clutter figures) an unchanged detector is judged
-    worse at alpha 0.05 about 5 % of the time, not much more (bootstraps of few units can be liberal)."""
-    from sbgrasp.trials.stats import paired_bootstrap_ratio
-
-    rng = np.random.default_rng(3)
-    ps = []
-    for _ in range(300):
-        den = rng.integers(3, 9, size=10)
-        rate = rng.uniform(0.2, 0.9, size=10)  # scenes differ, the runs do not
-        ps.append(paired_bootstrap_ratio(rng.binomial(den, rate), den, rng.binomial(den, rate), den,
-                                         n_boot=2000, alternative="less")[3])
-    assert 0.02 <= np.mean(np.array(ps) < 0.05) <= 0.10
-
-
 def test_holm_adjust_known_values():
     from sbgrasp.trials.stats import holm_adjust
 
@@ -241,15 +125,6 @@ def test_holm_adjust_known_values():
     assert adj[3] is None
     assert adj[0] == pytest.approx(0.03) and adj[2] == pytest.approx(0.06) and adj[1] == pytest.approx(0.06)
     assert holm_adjust([0.5, 0.9]) == pytest.approx([1.0, 1.0])
-
-
-def test_bootstrap_interval_and_p_agree():
-    rng = np.random.default_rng(0)
-    for shift in (0.0, 0.05, 0.1, 0.2, 0.4):
-        a = rng.normal(0, 0.5, 40)
-        b = a + shift + rng.normal(0, 0.5, 40)
-        _, lo, hi, p = paired_bootstrap(a, b, seed=1)
-        assert (lo > 0 or hi < 0) == (p < 0.05)
 
 
 def test_mcnemar_ci_agrees_with_the_exact_test():
@@ -260,16 +135,6 @@ def test_mcnemar_ci_agrees_with_the_exact_test():
         assert lo <= (c - b) / 120 <= hi
         assert (lo > 0 or hi < 0) == (mcnemar_exact(b, c) < 0.05)
     assert mcnemar_exact_ci(0, 0, 10) == (0.0, 0.0)
-
-
-def test_sign_flip_with_one_nonzero_difference():
-    from sbgrasp.trials.stats import sign_flip_p
-
-    assert sign_flip_p([0.0, -1.0, 0.0]) == 0.5
-    assert sign_flip_p([0.0, 2.0]) == 1.0
-    assert sign_flip_p([0.0, 2.0], alternative="greater") == 0.5
-    assert sign_flip_p([3.0], alternative="two-sided") == 1.0
-    assert sign_flip_p([-1.0, -2.0, -3.0]) == pytest.approx(1 / 8)
 
 
 # ----------------------------------------------------------------------------- McNemar power

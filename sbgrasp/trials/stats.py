@@ -1,17 +1,17 @@
-"""Every statistic sbgrasp reports: proportion intervals, paired tests, bootstrap, multiple testing.
+"""Every statistic sbgrasp reports: proportion intervals, paired tests, power, multiple testing.
 
-scipy provides what it has (Wilson interval and exact binomial / McNemar tests through
-``binomtest``, Fisher's test, sign-flip permutation tests through ``permutation_test``); this
-module adds what it lacks: the paired unit-swap permutation test of a difference of pooled
-ratios (:func:`paired_permutation_test`: the one paired test of clutter SR / SCR over scenes and
-of AP over piles, everywhere), its test-inversion interval, and Holm's step-down adjustment.
-A permutation interval and its p-value always come from the same sign patterns.
+scipy provides what it has (Wilson interval and the binomial distribution behind the McNemar
+tests, Fisher's test); this module adds what it lacks: the mid-p McNemar test and its interval
+(isolated SR), the paired unit-swap permutation test of a difference of pooled ratios
+(:func:`paired_permutation_test`: the one paired test of clutter SR / SCR over scenes and of AP
+over piles, everywhere) with its test-inversion interval, the exact power of the McNemar tests,
+Holm's step-down adjustment, and a cluster bootstrap interval of one run's pooled ratio.
+A permutation interval and its p-value always come from the same swap patterns.
 
-Conventions: a *difference* is always ``B - A`` (B is the run being judged
-against A, e.g. the full detector against the baseline). Bootstrap functions
-resample *paired units* (trials or scenes) with replacement, are deterministic
-under ``seed`` and vectorised (10,000 resamples of a few hundred units take
-milliseconds).
+Conventions: a *difference* is always ``B - A`` (B is the run being judged against A, e.g. the
+full detector against the baseline). Resampling and permutation functions are deterministic
+under ``seed`` and vectorised. ``benchmarks/bench_calibration.py`` measures each paired test's
+rejection rate under the null.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from statistics import NormalDist
-from typing import Callable
 
 import numpy as np
 
@@ -28,8 +27,6 @@ _NORMAL = NormalDist()
 __all__ = [
     "wilson_interval",
     "mcnemar_exact",
-    "paired_bootstrap",
-    "paired_bootstrap_ratio",
     "bootstrap_ratio_ci",
     "two_proportion_test",
     "mcnemar_one_sided",
@@ -39,7 +36,6 @@ __all__ = [
     "mcnemar_exact_ci",
     "mcnemar_power",
     "mcnemar_resolvable",
-    "sign_flip_p",
     "holm_adjust",
     "PermutationResult",
     "paired_permutation_test",
@@ -252,29 +248,6 @@ def mcnemar_one_sided(b: int, c: int) -> float:
     return float(binomtest(b, b + c, 0.5, alternative="greater").pvalue)
 
 
-def sign_flip_p(diffs, alternative: str = "less", n_resamples: int = 20000, seed: int = 0) -> float:
-    """Paired sign-flip permutation test of the mean of per-unit differences ``diffs`` (B - A).
-
-    ``alternative="less"``: H1 "B is lower"; "greater"; "two-sided". Exact (every sign pattern)
-    up to 2^14 patterns, else ``n_resamples`` seeded random patterns (scipy's permutation_test).
-    Zero differences carry no information and are dropped; none left gives 1.0.
-    """
-    from scipy.stats import permutation_test
-
-    d = np.asarray([x for x in diffs if x != 0.0], dtype=np.float64)
-    if len(d) == 0:
-        return 1.0
-    if len(d) == 1:  # two sign patterns (scipy needs two observations)
-        if alternative == "two-sided":
-            return 1.0
-        against = d[0] < 0 if alternative == "less" else d[0] > 0
-        return 0.5 if against else 1.0
-    res = permutation_test((d,), lambda x, axis=-1: np.mean(x, axis=axis), permutation_type="samples",
-                           alternative=alternative, n_resamples=max(n_resamples, 2 ** min(len(d), 14)),
-                           random_state=seed, vectorized=True)
-    return float(min(1.0, res.pvalue))
-
-
 def holm_adjust(pvalues) -> list[float]:
     """Holm's step-down adjusted p-values (family-wise error control for a suite of tests);
     None entries stay None and are not counted."""
@@ -305,69 +278,6 @@ def _percentile_ci(boot: np.ndarray, confidence: float) -> tuple[float, float]:
     return (float(lo), float(hi))
 
 
-def _percentile_p(boot: np.ndarray, observed: float, alternative: str = "two-sided") -> float:
-    """Bootstrap p-value for H0 "difference = 0", from the same resamples as the percentile
-    interval. Two-sided: twice the smaller share of resamples on either side of 0, so that the 95 %
-    interval excludes 0 exactly when p < 0.05 (the shift method used before could disagree with
-    it); "less" (H1: B < A): the share of resamples >= 0, so that the one-sided 95 % upper bound is
-    below 0 exactly when p < 0.05; "greater": the share <= 0."""
-    if alternative not in ("two-sided", "less", "greater"):
-        raise ValueError(f"alternative must be 'two-sided', 'less' or 'greater', got {alternative!r}")
-    boot = boot[np.isfinite(boot)]
-    if boot.size == 0 or not math.isfinite(observed):
-        return math.nan
-    if observed == 0.0 and np.all(boot == 0.0):
-        return 1.0
-    below = np.count_nonzero(boot <= 0.0) / boot.size
-    above = np.count_nonzero(boot >= 0.0) / boot.size
-    if alternative == "less":
-        return float(above)
-    if alternative == "greater":
-        return float(below)
-    return float(min(1.0, 2.0 * min(below, above)))
-
-
-def _apply_stat(stat: Callable, x: np.ndarray) -> np.ndarray:
-    """stat over the last axis of a (n_boot, n) array; vectorised when stat takes ``axis``."""
-    try:
-        out = np.asarray(stat(x, axis=1), dtype=np.float64)
-        if out.shape == (x.shape[0],):
-            return out
-    except TypeError:
-        pass
-    return np.array([float(stat(row)) for row in x])
-
-
-def paired_bootstrap(
-    a_values,
-    b_values,
-    stat: Callable = np.mean,
-    n_boot: int = 10000,
-    seed: int = 0,
-    confidence: float = 0.95,
-) -> tuple[float, float, float, float]:
-    """Paired bootstrap of ``stat(b) - stat(a)`` over units (scenes / trials).
-
-    ``a_values[i]`` and ``b_values[i]`` belong to the same unit; units are
-    resampled with replacement (the same indices for A and B, keeping the
-    pairing). Returns ``(diff, ci_lo, ci_hi, p_two_sided)``: the observed
-    difference, the percentile confidence interval and a two-sided p-value for
-    "no difference" (from the same resamples as the interval, see :func:`_percentile_p`). ``stat`` is any
-    reducer; one accepting ``axis=`` (numpy's) is vectorised.
-    """
-    a = np.asarray(a_values, dtype=np.float64).reshape(-1)
-    b = np.asarray(b_values, dtype=np.float64).reshape(-1)
-    if a.shape != b.shape:
-        raise ValueError(f"paired values need equal lengths, got {a.size} and {b.size}")
-    if a.size == 0:
-        raise ValueError("paired_bootstrap needs at least one pair")
-    diff = float(stat(b)) - float(stat(a))
-    idx = _resample_indices(a.size, n_boot, seed)
-    boot = _apply_stat(stat, b[idx]) - _apply_stat(stat, a[idx])
-    lo, hi = _percentile_ci(boot, confidence)
-    return (diff, lo, hi, _percentile_p(boot, diff))
-
-
 def _ratio_rows(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     n = num.sum(axis=-1)
     d = den.sum(axis=-1)
@@ -385,36 +295,6 @@ def _as_units(*arrays):
         if np.any(x < 0):
             raise ValueError("denominators must be >= 0")
     return out
-
-
-def paired_bootstrap_ratio(
-    num_a,
-    den_a,
-    num_b,
-    den_b,
-    n_boot: int = 10000,
-    seed: int = 0,
-    confidence: float = 0.95,
-    alternative: str = "two-sided",
-) -> tuple[float, float, float, float]:
-    """Paired bootstrap of a difference of pooled ratios, ``sum(num_b)/sum(den_b) - sum(num_a)/sum(den_a)``:
-    the one paired per-scene test of clutter SR / SCR (``sbgrasp compare``, the Table 3 scripts
-    and ``sbgrasp bench check`` all use it).
-
-    Each unit (scene) has a numerator and denominator per run, e.g. SR pooled over
-    scenes (successes / attempts) or SCR (objects removed / objects placed). Units
-    are resampled with replacement, the same indices for both runs. Resamples
-    whose pooled denominator is 0 in either run are dropped. Returns
-    ``(diff, ci_lo, ci_hi, p)`` as :func:`paired_bootstrap`; ``alternative`` ("two-sided",
-    "less": H1 B < A, "greater") chooses the p-value (see :func:`_percentile_p`), the interval is
-    the two-sided percentile interval either way.
-    """
-    na, da, nb, db = _as_units(num_a, den_a, num_b, den_b)
-    diff = float(_ratio_rows(nb, db) - _ratio_rows(na, da))
-    idx = _resample_indices(na.size, n_boot, seed)
-    boot = _ratio_rows(nb[idx], db[idx]) - _ratio_rows(na[idx], da[idx])
-    lo, hi = _percentile_ci(boot, confidence)
-    return (diff, lo, hi, _percentile_p(boot, diff, alternative))
 
 
 def bootstrap_ratio_ci(
