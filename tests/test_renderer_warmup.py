@@ -7,6 +7,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 SCRIPT = textwrap.dedent("""
     import numpy as np
     from sbgrasp.envs.grasp_cell import GraspCell
@@ -34,4 +36,6 @@ def test_first_observation_is_rendered_like_later_ones():
     proc = subprocess.run([sys.executable, "-c", SCRIPT], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-2000:]
     out = proc.stdout.strip().splitlines()
-    assert out and out[-1] in ("OK", "SKIP no EGL"), proc.stdout[-2000:]
+    if out and out[-1] == "SKIP no EGL":
+        pytest.skip("the EGL plugin does not load here: only TinyRenderer, which has no warm-up effect")
+    assert out and out[-1] == "OK", proc.stdout[-2000:]
