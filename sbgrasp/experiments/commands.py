@@ -84,7 +84,11 @@ def run_ap(spec, label: str, detector: str) -> Path:
     from sbgrasp.data.presets import preset
     from sbgrasp.evaluation.predict import load_for_evaluation, predict_and_evaluate
     from sbgrasp.trials.results import atomic_write_text
+    from sbgrasp.trials.runner import source_state
+    import datetime as _dt
 
+    started = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+    source = {**(source_state() or {"commit": None, "dirty": None}), "started": started}
     data = spec.root / spec.ap.data_dir
     cfg = preset(spec.ap.dataset)
     print(f"[experiments] AP dataset {cfg.name} -> {data}", file=sys.stderr)
@@ -93,7 +97,7 @@ def run_ap(spec, label: str, detector: str) -> Path:
     rep = predict_and_evaluate(load_for_evaluation(detector), data, grasps, progress=True)
     keep = {"detector": detector, "dataset": cfg.name, "dataset_hash": manifest.get("config_hash"),
             "splits": rep.get("splits"), "overall": rep.get("overall"), "per_frame": rep.get("per_frame"),
-            "seconds_per_frame": (rep.get("predict") or {}).get("seconds_per_frame")}
+            "seconds_per_frame": (rep.get("predict") or {}).get("seconds_per_frame"), "source": source}
     path = spec.ap_report(label)
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(path, json.dumps(keep, indent=1, sort_keys=True) + "\n")

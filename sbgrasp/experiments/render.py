@@ -91,6 +91,17 @@ def _rel(path: Path, spec: ExperimentSpec) -> str:
 # --------------------------------------------------------------------------- figures
 
 
+def _ap_sources(spec: ExperimentSpec) -> list[tuple[str, str, bool]]:
+    """(commit, start date, dirty) of each AP report of the spec (its ``source``)."""
+    out = []
+    for label in (spec.ap.models if spec.ap else {}):
+        path = spec.ap_report(label)
+        if path.is_file():
+            src = json.loads(path.read_text()).get("source") or {}
+            out.append((str(src.get("commit") or "unknown"), str(src.get("started", ""))[:10], bool(src.get("dirty"))))
+    return out
+
+
 def _test_log(spec: ExperimentSpec, loaded: dict) -> tuple[list, list]:
     """(lines, problems): every run of a test protocol by the commit it ran from (``config.json``
     ``source``), its dates, and what the spec's ``test_runs`` says changed since the last."""
@@ -111,6 +122,13 @@ def _test_log(spec: ExperimentSpec, loaded: dict) -> tuple[list, list]:
         seen[commit]["runs"] += 1
         seen[commit]["days"].add(day)
         seen[commit]["protocols"].add(run.protocol)
+    for commit, day, dirty in _ap_sources(spec):
+        if dirty:
+            problems.append(f"AP on {spec.ap.dataset}: scored from a checkout with uncommitted changes")
+        seen.setdefault(commit, {"runs": 0, "days": set(), "protocols": set()})
+        seen[commit]["runs"] += 1
+        seen[commit]["days"].add(day)
+        seen[commit]["protocols"].add(spec.ap.dataset)
     if not seen:
         return [], problems
     notes = {t["commit"]: t["changed"] for t in spec.test_runs}
