@@ -169,8 +169,9 @@ def test_ap_tables_pair_rows_give_paired_differences_and_the_ap_s_ratio():
     b = report([3.0, 6.0, 9.0, 12.0] * 5)  # 1.5x on every frame
     lines = mod.pair_rows({"a": a, "b": b}, ["a,b"])
     row = lines[-1].split("|")
-    assert row[1].strip() == "b vs a" and row[2].strip().startswith("+0.0")
-    assert row[3].strip().startswith("+2.5") and float(row[3].split("p ")[1].rstrip(") ")) < 0.05
-    assert row[6].strip() == "1.50 [1.50, 1.50]"  # the ratio of mean AP_S, every resample the same
+    assert row[1].strip() == "b vs a" and row[2].strip() == "20"   # 20 piles of one view each
+    assert row[3].strip().startswith("+0.0")
+    assert row[4].strip().startswith("+2.5") and float(row[4].split("p ")[1].rstrip(") ")) < 0.05
+    assert row[7].strip() == "1.50 [1.50, 1.50]"  # the ratio of mean AP_S: exactly 1.5 on every pile
     with pytest.raises(SystemExit, match="different datasets"):
         mod.pair_rows({"a": a, "b": dict(b, data_dir="other")}, ["a,b"])

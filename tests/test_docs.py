@@ -23,7 +23,6 @@ PAGES = [REPO / "README.md", *sorted((REPO / "docs" / "guide").glob("*.md"))]
 #: link targets another piece of work is writing; a missing one is allowed until it lands (an
 #: existing one is checked like any other) -> who writes it
 PENDING = {
-    "docs/results/table3_test/table.md": "rendered by `sbgrasp experiments render` once the test runs finish",
 }
 
 _FENCE = re.compile(r"^(```|~~~).*?^\1", re.S | re.M)

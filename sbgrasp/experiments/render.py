@@ -414,9 +414,11 @@ def _headline(spec: ExperimentSpec, runs: list, comps: list, ap_rows: list) -> s
             if c.get("unit") == "AP points":
                 d = f"{c['diff']:+.1f}"
             else:
-                d = f"{100 * c['diff']:+.1f}"
+                d = f"{100 * c['diff']:+.1f} pp"
             parts.append(f"{c['b_label']} {c['figure']} {d} (Holm p {p_value(c['p_holm'])})")
-        lines += ["", f"Against the {h.get('against', 'baseline')}: " + "; ".join(parts) + "."]
+        lines += ["", f"Against the {h.get('against', 'baseline')}, B - A with the Holm-adjusted p of its planned "
+                  "test: " + "; ".join(parts) + "."]
+    lines += ["", "Rates with 95 % intervals (isolated: Wilson; clutter: scenes resampled); AP in points."]
     return "\n".join(lines) + "\n"
 
 
