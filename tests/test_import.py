@@ -430,3 +430,19 @@ def test_fine_collision_on_a_scissor_like_part(user_library, tmp_path):
     assert coarse.collision_volume_ratio > 1.5 and warned(coarse), coarse.warnings
     fine = import_mesh(path, "scissor", mass_kg=0.05, collision="fine", coacd_settings=force_remesh)
     assert fine.collision_volume_ratio < coarse.collision_volume_ratio - 0.3
+
+
+def test_trials_layer_does_not_import_gymnasium_and_the_envs_still_register():
+    """``import sbgrasp.trials`` leaves gymnasium out; importing gymnasium afterwards (or before)
+    still finds the sbgrasp environments registered."""
+    import subprocess
+    import sys
+
+    code = ("import sys, sbgrasp.trials, sbgrasp.trials.stats, sbgrasp.trials.compare\n"
+            "assert 'gymnasium' not in sys.modules, 'sbgrasp.trials imported gymnasium'\n"
+            "import gymnasium\n"
+            "assert 'sbgrasp/ClutterGrasp-v0' in gymnasium.registry\n"
+            "assert 'sbgrasp/IsolatedGrasp-v0' in gymnasium.registry\n")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, timeout=120)
+    before = "import gymnasium, sbgrasp\nassert 'sbgrasp/IsolatedGrasp-v0' in gymnasium.registry\n"
+    subprocess.run([sys.executable, "-c", before], check=True, capture_output=True, timeout=120)
