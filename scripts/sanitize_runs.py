@@ -18,12 +18,7 @@ def _rel(value: str) -> str:
     p = Path(value)
     if not p.is_absolute():
         return value
-    for base in (ROOT, *ROOT.parents):
-        try:
-            return str(p.resolve().relative_to(ROOT))
-        except ValueError:
-            break
-    return p.name
+    return str(p.resolve().relative_to(ROOT)) if p.resolve().is_relative_to(ROOT) else p.name
 
 
 def sanitize(run_dir: Path) -> bool:
@@ -32,8 +27,7 @@ def sanitize(run_dir: Path) -> bool:
     if s.is_file():
         d = json.loads(s.read_text())
         if isinstance(d.get("run_dir"), str) and Path(d["run_dir"]).is_absolute():
-            d["run_dir"] = str(run_dir.resolve().relative_to(ROOT)) if run_dir.resolve().is_relative_to(ROOT) \
-                else run_dir.name
+            d["run_dir"] = _rel(str(run_dir.resolve()))
             s.write_text(json.dumps(d, indent=2) + "\n")
             changed = True
     c = run_dir / "config.json"

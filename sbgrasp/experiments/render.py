@@ -40,13 +40,7 @@ class Rendered:
 # --------------------------------------------------------------------------- checks
 
 
-def _comparable_protocol(d: dict) -> dict:
-    from sbgrasp.trials.compare import _protocol_for_pairing
-
-    return _protocol_for_pairing(d)
-
-
-def check_run(spec: ExperimentSpec, run: RunSpec) -> tuple[object | None, list[str]]:
+def check_run(spec: ExperimentSpec, run: RunSpec, catalogue=None) -> tuple[object | None, list[str]]:
     """``(RunData or None, problems)``: the run loaded, and what keeps it from standing behind the
     table (missing, unfinished, errored trials, another protocol / detector / weights)."""
     from sbgrasp.trials.protocol import trial_list
@@ -62,7 +56,9 @@ def check_run(spec: ExperimentSpec, run: RunSpec) -> tuple[object | None, list[s
         return None, [f"{run.id}: {exc}"]
     problems = []
     want = run.protocol_object()
-    if _comparable_protocol(data.protocol) != _comparable_protocol(want.to_dict()):
+    from sbgrasp.trials.compare import protocol_for_pairing
+
+    if protocol_for_pairing(data.protocol) != protocol_for_pairing(want.to_dict()):
         problems.append(f"{run.id}: {rel} ran another protocol than the spec's {run.protocol!r} "
                         f"{('(' + run.variant + ')') if run.variant else ''}")
     det = data.config.get("detector") or {}
@@ -72,9 +68,11 @@ def check_run(spec: ExperimentSpec, run: RunSpec) -> tuple[object | None, list[s
     got = ((det.get("settings") or {}).get("weights") or {}).get("sha256")
     if sha and got != sha:
         problems.append(f"{run.id}: weights {got} in {rel}, the spec names {sha}")
-    from sbgrasp.catalogue import load_catalogue
+    if catalogue is None:
+        from sbgrasp.catalogue import load_catalogue
 
-    total = len(trial_list(want, load_catalogue()))
+        catalogue = load_catalogue()
+    total = len(trial_list(want, catalogue))
     done = [t for t in data.trials if t.get("status") == "done"]
     if len(done) < total:
         problems.append(f"{run.id}: {len(done)} of {total} trials done in {rel} (resume it)")
@@ -467,10 +465,13 @@ def render(spec: ExperimentSpec, plots: bool = True) -> Rendered:
     """Everything rendered from the spec's runs (writes nothing but the plots; see :func:`write`)."""
     from sbgrasp.trials.stats import holm_adjust
 
+    from sbgrasp.catalogue import load_catalogue
+
     out = Rendered()
     loaded, rows = {}, []
+    catalogue = load_catalogue()
     for run in spec.runs:
-        data, problems = check_run(spec, run)
+        data, problems = check_run(spec, run, catalogue)
         out.problems += problems
         if data is not None and not problems:
             loaded[run.id] = data

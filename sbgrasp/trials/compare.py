@@ -76,7 +76,7 @@ def _with_cell_defaults(env: dict) -> dict:
 PROTOCOL_METADATA = ("description", "split", "chosen")
 
 
-def _protocol_for_pairing(d: dict | None) -> dict:
+def protocol_for_pairing(d: dict | None) -> dict:
     """The recorded protocol with the fields a run made before they existed filled in with their
     defaults, less :data:`PROTOCOL_METADATA` (a description does not change a trial)."""
     if not isinstance(d, dict):
@@ -125,7 +125,7 @@ def compare_loaded(run_a: RunData, run_b: RunData, *, quiet: bool = False,
     warnings_: list[str] = []
     notes: list[str] = []
 
-    pdiff = dict_differences(_protocol_for_pairing(run_a.protocol), _protocol_for_pairing(run_b.protocol), "protocol")
+    pdiff = dict_differences(protocol_for_pairing(run_a.protocol), protocol_for_pairing(run_b.protocol), "protocol")
     if pdiff:
         warnings_.append(f"protocols differ in {len(pdiff)} key(s): {_fmt_diffs(pdiff)}")
     env_a, env_b = run_a.config.get("env"), run_b.config.get("env")
