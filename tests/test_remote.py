@@ -12,12 +12,13 @@ import shutil
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+from remote_fakes import RawServer
 
 from sbgrasp.detectors import remote_server as rs
 from sbgrasp.detectors.base import DetectorInput, PrivilegedObject
@@ -107,43 +108,6 @@ def client(server_or_port, **kw) -> RemoteDetector:
     kw.setdefault("timeout_s", 10.0)
     kw.setdefault("retry_delay_s", 0.05)
     return RemoteDetector("127.0.0.1", port, **kw)
-
-
-class RawServer:
-    """A listening socket whose connections go to ``handler(conn)`` (for misbehaving servers)."""
-
-    def __init__(self, handler):
-        self.sock = socket.socket()
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.listen(4)
-        self.port = self.sock.getsockname()[1]
-        self.handler = handler
-        self.conns = []
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self):
-        while True:
-            try:
-                conn, _ = self.sock.accept()
-            except OSError:
-                return
-            self.conns.append(conn)
-            threading.Thread(target=self._one, args=(conn,), daemon=True).start()
-
-    def _one(self, conn):
-        try:
-            self.handler(conn)
-        except OSError:
-            pass
-
-    def close(self):
-        self.sock.close()
-        for c in self.conns:
-            try:
-                c.close()
-            except OSError:
-                pass
 
 
 def hello_reply_payload(**over) -> bytes:

@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from remote_fakes import RawServer
+
 from sbgrasp.detectors import remote_server as rs
 from sbgrasp.detectors.base import PrivilegedObject
 from sbgrasp.detectors.remote import (
@@ -144,35 +146,6 @@ def detect_payload(o=None, **over) -> bytes:
 
 def alive(port: int) -> bool:
     return len(client(port, timeout_s=10).detect(obs())) == 3
-
-
-class RawServer:
-    """A listening socket whose connections go to ``handler(conn)`` (a broken server)."""
-
-    def __init__(self, handler):
-        self.sock = socket.socket()
-        self.sock.bind(("127.0.0.1", 0))
-        self.sock.listen(4)
-        self.port = self.sock.getsockname()[1]
-        self.handler = handler
-        threading.Thread(target=self._run, daemon=True).start()
-
-    def _run(self):
-        while True:
-            try:
-                conn, _ = self.sock.accept()
-            except OSError:
-                return
-            threading.Thread(target=self._one, args=(conn,), daemon=True).start()
-
-    def _one(self, conn):
-        try:
-            self.handler(conn)
-        except OSError:
-            pass
-
-    def close(self):
-        self.sock.close()
 
 
 def hello_reply(conn) -> None:
@@ -362,7 +335,7 @@ def test_serve_detector_exits_non_zero_when_the_server_cannot_go_on():
     proc = subprocess.Popen([sys.executable, "-m", "sbgrasp.cli", "serve-detector",
                              "tests.test_remote_hardening:ListenerBreaker", "--port", "0"], cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, PYTHONPATH=str(REPO)))
+                            env=dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), str(REPO / "tests")])))
     try:
         line = proc.stdout.readline()
         port = int(re.search(r":(\d+): run with", line).group(1))
