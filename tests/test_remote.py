@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import dataclasses
 import importlib.util
 import io
 import json
@@ -244,6 +245,22 @@ def test_round_trip_carries_the_observation_and_the_grasps():
     assert det.last_stats == {"calls": 1, "trial": 3}
     t = det.last_timing
     assert t["server_detect_s"] >= 0 and t["total_s"] >= t["round_trip_s"]
+
+
+def test_observation_point_cloud_drops_the_invalid_pixels_as_the_harness_does():
+    """+inf, nan, 0 and negative depths are no points, in the server's Observation as in DetectorInput."""
+    inp = synthetic_input()
+    depth = np.array(inp.depth_m, dtype=np.float32)
+    depth[0, :5] = np.inf
+    depth[1, :5] = np.nan
+    depth[2, :5] = -0.1
+    depth[3, :5] = 0.0
+    obs = rs.Observation(depth, inp.intrinsics, inp.T_world_cam)
+    bad = dataclasses.replace(inp, depth_m=depth)
+    for frame, stride in (("camera", 1), ("world", 1), ("camera", 3)):
+        pts = obs.point_cloud(frame, stride=stride)
+        assert np.isfinite(pts).all()
+        assert np.array_equal(pts, bad.point_cloud(frame, stride=stride))
 
 
 def test_round_trip_equals_the_in_process_antipodal_detector():

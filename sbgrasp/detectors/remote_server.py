@@ -643,11 +643,11 @@ class Observation:
         return {k: getattr(self, k) for k in self.FIELDS}
 
     def point_cloud(self, frame: str = "camera", stride: int = 1) -> np.ndarray:
-        """Points (N, 3) from the valid depth pixels, in the camera or the world frame
+        """Points (N, 3) from the valid depth pixels (finite and > 0), in the camera or the world frame
         (the same computation as ``DetectorInput.point_cloud``)."""
         d = self.depth_m[::stride, ::stride]
         K = self.intrinsics
-        v, u = np.nonzero(d > 0)
+        v, u = np.nonzero(np.isfinite(d) & (d > 0))  # as sbgrasp.core.camera.depth_to_points_cam: 0, < 0, inf, nan dropped
         z = d[v, u].astype(np.float64)
         u = u * stride
         v = v * stride
