@@ -9,8 +9,9 @@ times every engine step and every frame on its own (``World.step_wall_s``,
   of its steps and frames, each timed alone (the mean per step and per frame is printed too);
 - the ratio harness / floor (goal: at most 1.3), and where the rest goes (IK and planning,
   noise, scene builds, the Python around each step);
-- the wall time of an isolated trial (goal: at most 0.5 s) and of a clutter scene of 8 attempts
-  (goal: at most 6 s), detector excluded;
+- the wall time of an isolated trial (goal: at most 0.35 s) and of a clutter scene of 8 attempts
+  (goal: at most 6 s; scenes that end sooner count as their time per attempt x 8), detector
+  excluded, and the simulated seconds per attempt (the attempts' ``sim_time_s``);
 - the time of one step in a resting scene (the arm holding, nothing moving) for reference.
 
 Run: python benchmarks/bench_floor.py [--isolated 20] [--clutter 3] [--json OUT]
@@ -53,7 +54,8 @@ def _run(kind: str, n: int, detector: str) -> dict:
                        "outcomes": [r["outcome"] for r in rows],
                        "steps": world.steps_total - s0, "frames": world.frames_total - f0,
                        "step_s": world.step_wall_s - sw0, "render_s": world.render_wall_s - rw0,
-                       "wall_s": wall, "detect_s": detect, "reset_s": float(trial["reset_s"]), "phases_s": phases})
+                       "wall_s": wall, "detect_s": detect, "reset_s": float(trial["reset_s"]), "phases_s": phases,
+                       "sim_s": sum(float(r.get("sim_time_s") or 0.0) for r in rows)})
     # one step in a resting scene: the last trial's scene rebuilt, the arm holding at home
     env.unwrapped.grasp_cell.reset_isolated(specs[1].object_name, specs[1].pose_index, specs[1].seed) \
         if kind == "isolated" else env.reset(seed=specs[1].seed)
@@ -72,7 +74,9 @@ def _run(kind: str, n: int, detector: str) -> dict:
             "frames_per_trial": frames / len(trials),
             "harness_s_per_trial": sum(harness) / len(trials), "floor_s_per_trial": sum(floor) / len(trials),
             "ratio_to_floor": sum(harness) / max(sum(floor), 1e-9),
-            "median_harness_s": statistics.median(harness)}
+            "median_harness_s": statistics.median(harness),
+            "sim_s_per_attempt": sum(t["sim_s"] for t in trials) / max(1, sum(t["attempts"] for t in trials)),
+            "harness_s_per_attempt": sum(harness) / max(1, sum(t["attempts"] for t in trials))}
 
 
 def _print(res: dict) -> None:
@@ -96,6 +100,7 @@ def _print(res: dict) -> None:
                 phases[k] = phases.get(k, 0.0) + v
         phases["reset"] = phases.get("reset", 0.0) + t["reset_s"]
     n = len(res["trials"])
+    print(f"  simulated {res['sim_s_per_attempt']:.3f} s and wall {res['harness_s_per_attempt']:.3f} s per attempt")
     print("  wall per trial by phase: " + ", ".join(f"{k} {v / n:.3f} s" for k, v in
                                                    sorted(phases.items(), key=lambda kv: -kv[1])))
 
@@ -116,14 +121,15 @@ def main() -> None:
         _print(out["clutter"])
     print()
     if "isolated" in out:
-        print(f"isolated trial, detector excluded: {out['isolated']['harness_s_per_trial']:.3f} s (goal <= 0.5 s)")
+        print(f"isolated trial, detector excluded: {out['isolated']['harness_s_per_trial']:.3f} s (goal <= 0.35 s)")
     if "clutter" in out:
         c = out["clutter"]
         eight = [t for t in c["trials"] if t["attempts"] == 8]
         per8 = (sum(t["wall_s"] - t["detect_s"] for t in eight) / len(eight)) if eight else None
         print(f"clutter scene, detector excluded: {c['harness_s_per_trial']:.3f} s mean over "
               f"{len(c['trials'])} scenes ({c['trials'][0]['objects']}+ objects); scenes of 8 attempts: "
-              + (f"{per8:.3f} s" if per8 is not None else "none in this sample") + " (goal <= 6 s)")
+              + (f"{per8:.3f} s" if per8 is not None else "none in this sample")
+              + f"; 8 x the time per attempt: {8 * c['harness_s_per_attempt']:.3f} s (goal <= 6 s)")
     for k, r in out.items():
         print(f"{k}: harness / floor = {r['ratio_to_floor']:.2f} (goal <= 1.3)")
     if args.json:

@@ -1,13 +1,18 @@
 """Trial throughput as a user sees it: the start-up of a run and where it goes, the speed-up from
-1 to 2 workers on a 20-trial run, clutter throughput, and what videos cost.
+1 to 2 workers on a 40-trial run, clutter throughput, and what videos cost.
 
 Every run is the command line in a fresh process (``python -m sbgrasp.cli trials ...``), timed
-from the launch. Start-up = launch to the first trial's start (``started_at`` in trials.jsonl);
-its parts come from the run's config.json (``startup_s``: the first worker's process start,
-detector load and environment build) and the launch-to-pool-start of the runner itself.
+from the launch. Two measures of start-up:
 
-Run: python benchmarks/bench_trials.py [--detector antipodal] [--trials 20] [--pairs 1] [--scenes 2] [--json OUT]
-Goals (README, "Speed"): start-up <= 1.5 s; 2 workers >= 1.8x over 1 on the 20-trial isolated
+- the outside one: a 2-trial and a 20-trial run on one worker, back to back; start-up = the
+  2-trial run's wall time minus 2 trials at the per-trial time their difference gives (every cost
+  a run pays once: interpreter, imports, worker, renderer, detector, first-call costs);
+- the inside one: launch to the first trial's start (``started_at`` in trials.jsonl), with its
+  parts from the run's config.json (``startup_s``: the first worker's process start, detector load
+  and environment build).
+
+Run: python benchmarks/bench_trials.py [--detector antipodal] [--trials 40] [--pairs 1] [--scenes 2] [--json OUT]
+Goals (issue 32): outside start-up <= 1.5 s; 2 workers >= 1.8x over 1 on the 40-trial isolated
 run (both measured in this one benchmark run); video rendering cheaper than the trial.
 Run it on an otherwise idle machine with at least 2 cores.
 """
@@ -69,7 +74,9 @@ def _show(name: str, r: dict) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--detector", default="antipodal")
-    ap.add_argument("--trials", type=int, default=20, help="isolated trials of the 1- vs 2-worker runs")
+    ap.add_argument("--trials", type=int, default=40, help="isolated trials of the 1- vs 2-worker runs")
+    ap.add_argument("--startup-runs", type=int, nargs=2, default=(2, 20), metavar=("SHORT", "LONG"),
+                    help="trials of the two one-worker runs of the outside start-up measure")
     ap.add_argument("--pairs", type=int, default=1, help="1- and 2-worker runs, back to back, this many times")
     ap.add_argument("--scenes", type=int, default=2, help="clutter scenes (0: skip)")
     ap.add_argument("--video-trials", type=int, default=4, help="isolated trials with videos (0: skip)")
@@ -79,6 +86,15 @@ def main() -> None:
     start = cli_run("isolated", args.detector, 1, trials=1)
     _show("start-up (1 trial)", start)
     out["startup"] = start
+    n_short, n_long = args.startup_runs
+    short = cli_run("isolated", args.detector, 1, trials=n_short)
+    long_ = cli_run("isolated", args.detector, 1, trials=n_long)
+    per_trial = (long_["wall_s"] - short["wall_s"]) / (n_long - n_short)
+    outside = short["wall_s"] - n_short * per_trial
+    out["startup_outside"] = {"short_wall_s": short["wall_s"], "long_wall_s": long_["wall_s"],
+                              "trials": [n_short, n_long], "per_trial_s": per_trial, "startup_s": outside}
+    print(f"outside start-up: {n_short} trials {short['wall_s']:.2f} s, {n_long} trials {long_['wall_s']:.2f} s: "
+          f"{per_trial:.3f} s per trial, start-up {outside:.2f} s (goal <= 1.5 s)")
     pairs = []
     for k in range(args.pairs):  # back to back, so that both runs of a pair see the same machine
         one = cli_run("isolated", args.detector, 1, trials=args.trials)
@@ -100,7 +116,8 @@ def main() -> None:
                         "video_share_of_trial": vid["video_render_s"] / max(vid["trial_wall_s"], 1e-9)}
         print(f"video: {vid['video_render_s']:.2f} s rendering in {vid['trial_wall_s']:.2f} s of trials "
               f"({out['video']['video_share_of_trial']:.0%})")
-    print(f"start-up before the first trial: {start['startup_s']:.2f} s (goal <= 1.5 s)")
+    print(f"start-up before the first trial (inside measure): {start['startup_s']:.2f} s; "
+          f"outside measure: {outside:.2f} s (goal <= 1.5 s)")
     print(json.dumps({k: (v if k != "startup" else {"startup_s": v["startup_s"], **v["startup_parts_s"]})
                       for k, v in out.items() if k in ("startup",)}, indent=1))
     if args.json:

@@ -148,6 +148,8 @@ class GraspCell:
             raise RuntimeError(f"GraspCell.{what}(): no scene yet (reset first)")
 
     def _begin_scene(self, scene, seed: int) -> None:
+        # objects may sleep from the first attempt on (the scene build itself is not affected)
+        self.cell.world.allow_sleep(scene.body_ids)
         self.scene = scene
         self.seed = int(seed)
         self.objects_placed = len(scene.objects)

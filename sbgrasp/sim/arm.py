@@ -102,19 +102,22 @@ class Arm:
         on_step: Callable[[], bool] | None = None,
         check_every: int = 10,
         extra_step: Callable[[], None] | None = None,
+        settle: bool = True,
     ) -> tuple[bool, float]:
         """Track a joint-space path to ``q_target`` with physics stepping.
 
         ``on_step`` is called every ``check_every`` steps; returning True stops the
         move early (e.g. a collision). ``extra_step`` runs every step (gripper
-        control). Returns (completed, simulated seconds).
+        control). ``settle``: hold the target for the config's ``settle_time_s`` after the
+        move (False: the next move of a path of waypoints starts at once). Returns
+        (completed, simulated seconds).
         """
         q0 = self.joint_positions()
         q1 = np.asarray(q_target, dtype=np.float64)
         T = duration_s if duration_s is not None else self.move_duration(q0, q1)
         n = self.world.steps_for(T)
-        settle = self.world.steps_for(self.config.settle_time_s)
-        for k in range(1, n + settle + 1):
+        settle_steps = self.world.steps_for(self.config.settle_time_s) if settle else 0
+        for k in range(1, n + settle_steps + 1):
             s = min(k / n, 1.0)
             blend = s * s * s * (10 - 15 * s + 6 * s * s)
             self.hold(q0 + (q1 - q0) * blend)
@@ -123,7 +126,7 @@ class Arm:
             self.world.step()
             if on_step is not None and k % check_every == 0 and on_step():
                 return False, k * self.world.physics.dt_s
-        return True, (n + settle) * self.world.physics.dt_s
+        return True, (n + settle_steps) * self.world.physics.dt_s
 
     def tracking_error(self, q_target: np.ndarray) -> float:
         return float(np.max(np.abs(self.joint_positions() - np.asarray(q_target))))

@@ -61,11 +61,33 @@ class AttemptConfig:
     release_settle_s: float = 0.2     # simulated wait over the bin after opening
     retreat_time_s: float = 0.3       # back-off move to the pre-grasp after a collision during the approach
     shake_move_time_s: float = 0.2    # duration of each shake move
+    # simulated time that decides no outcome (docs/guide/cell.md, "Simulated time per attempt");
+    # results files written before these settings existed ran with LEGACY_TIMING
+    waypoint_settle: bool = False     # the arm's settle dwell after every approach and lift waypoint (True) or
+    #                                   only after the last one of each (each waypoint move still starts and ends
+    #                                   at rest: the quintic time law)
+    hold_rest_s: float = 0.1          # the hold after lifting ends once every scene object has been still (the
+    #                                   scene settle thresholds) for this long, or after hold_after_lift_s; 0: the
+    #                                   full hold_after_lift_s always
+    bin_release: str = "remove"       # over the bin: "remove" takes the held object out of the simulation (it is
+    #                                   in the bin; nothing it does there decides an outcome) and the jaws open on
+    #                                   the next move; "open": open, wait release_settle_s, then move home
+
+    #: the values of the settings above that results files without them ran with
+    LEGACY_TIMING = {"waypoint_settle": True, "hold_rest_s": 0.0, "bin_release": "open"}
+
+    def __post_init__(self):
+        if self.bin_release not in ("remove", "open"):
+            raise ValueError(f"AttemptConfig.bin_release must be 'remove' or 'open', not {self.bin_release!r}")
+        if self.hold_rest_s < 0:
+            raise ValueError(f"AttemptConfig.hold_rest_s must be >= 0, not {self.hold_rest_s}")
 
     @classmethod
     def from_dict(cls, data: dict) -> "AttemptConfig":
-        """From :meth:`to_dict` output; keys missing in older results files take their defaults."""
-        return cls(**data)
+        """From :meth:`to_dict` output; keys missing in older results files take their defaults,
+        except the timing settings added later, which take the values those runs had
+        (:attr:`LEGACY_TIMING`)."""
+        return cls(**{**cls.LEGACY_TIMING, **data})
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -74,7 +96,9 @@ class AttemptConfig:
 @dataclass
 class AttemptResult:
     """Outcome of one attempt. ``lifted_object`` is the pybullet id of the held object (or None);
-    ``timings_s`` holds wall-clock seconds per phase; ``sim_time_s`` the simulated seconds."""
+    ``timings_s`` holds wall-clock seconds per phase; ``sim_time_s`` the simulated seconds;
+    ``sim_phases_s`` the simulated seconds per motion phase (:data:`SIM_PHASES`, phases that did
+    not run are absent; they sum to ``sim_time_s``)."""
 
     outcome: str
     success: bool
@@ -86,17 +110,40 @@ class AttemptResult:
     sim_time_s: float = 0.0
     flipped: bool = False
     max_disturbance_m: float | None = None  # rehearsals only: how far the other objects moved (m)
+    sim_phases_s: dict = field(default_factory=dict)
+
+
+#: The motion phases of an attempt, in order, whose simulated seconds ``sim_phases_s`` reports:
+#: the joint move to the pre-grasp, opening the jaws, the straight approach, closing, the hold
+#: after closing, the lift, the hold after lifting (and the shake), the carry over the bin, the
+#: release (opening, and the wait over the bin), the move back home, and the retreat after a
+#: collision (back along the approach and home); ``other`` collects steps outside them (none today).
+SIM_PHASES = ("to_pregrasp", "open", "approach", "close", "hold_grip", "lift", "hold", "transport", "release",
+              "home", "retreat", "other")
 
 
 class _PhaseTimer:
-    def __init__(self):
+    """Wall-clock seconds per coarse phase (``timings``) and simulated seconds per motion phase
+    (``sim``, :data:`SIM_PHASES`) of one attempt."""
+
+    def __init__(self, world):
         self.t = time.perf_counter()
         self.timings: dict[str, float] = {}
+        self.world = world
+        self.sim_t = world.sim_time_s
+        self.sim: dict[str, float] = {}
 
     def mark(self, name: str) -> None:
         now = time.perf_counter()
         self.timings[name] = self.timings.get(name, 0.0) + now - self.t
         self.t = now
+
+    def sim_mark(self, phase: str) -> None:
+        """Book the simulated time since the last ``sim_mark`` to ``phase`` (nothing when none passed)."""
+        now = self.world.sim_time_s
+        if now > self.sim_t:
+            self.sim[phase] = round(self.sim.get(phase, 0.0) + now - self.sim_t, 9)
+        self.sim_t = now
 
 
 def _flip_about_approach(R: np.ndarray) -> np.ndarray:
@@ -183,7 +230,7 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
     release_and_home = _no_op if decide_only else _release_and_home
     lift_empty = _no_op if decide_only else _lift
     pb = world.pb
-    timer = _PhaseTimer()
+    timer = _PhaseTimer(world)
     timer.timings["ik"] = float(ik_s)
     sim0 = world.sim_time_s
     robot = arm.body_id
@@ -191,8 +238,9 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
 
     def result(outcome, **kw) -> AttemptResult:
         timer.mark("other")
+        timer.sim_mark("other")  # nothing is left unbooked; the phases above cover every step
         return AttemptResult(outcome=outcome, success=outcome == "success", timings_s=timer.timings,
-                             sim_time_s=world.sim_time_s - sim0, **kw)
+                             sim_time_s=world.sim_time_s - sim0, sim_phases_s=timer.sim, **kw)
 
     if path is None:
         return result("unreachable", detail=info)
@@ -229,42 +277,52 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
         return False
 
     width_open = float(min(diana7.MAX_OPENING_M, grasp_world.width + cfg.open_margin_m))
+    sim = timer.sim_mark
     gripper.command_open(width_open)
     completed, _ = arm.move_to(path[0], on_step=check_free_motion)
+    sim("to_pregrasp")
     timer.mark("motion")
     if not completed:
-        retreat(cell, cfg)
+        retreat(cell, cfg, timer=timer)
         timer.mark("motion")
         return result("collision", collided_with=collision.get("with"), detail="hit the scene on the way to the pre-grasp", flipped=flipped)
     gripper.open_to(width_open, max_time_s=cfg.open_max_time_s)
+    sim("open")
     seg = cfg.approach_time_s / max(1, len(path) - 1)
-    for q in path[1:]:
-        completed, _ = arm.move_to(q, duration_s=seg, on_step=check_approach, check_every=5)
+    for i, q in enumerate(path[1:], start=2):
+        completed, _ = arm.move_to(q, duration_s=seg, on_step=check_approach, check_every=5,
+                                   settle=cfg.waypoint_settle or i == len(path))
         if not completed:
             break
+    sim("approach")
     timer.mark("motion")
     if not completed:
-        retreat(cell, cfg, back_to=path[0])
+        retreat(cell, cfg, back_to=path[0], timer=timer)
         timer.mark("motion")
         return result("collision", collided_with=collision.get("with"), flipped=flipped,
                       detail=f"hit the scene during the approach: {collision.get('with')}")
 
     gripper.close(max_time_s=cfg.close_max_time_s)
+    sim("close")
     world.step(world.steps_for(cfg.hold_after_close_s))
+    sim("hold_grip")
     touched = [b for b in scene_objects if any(gripper.pad_contacts(b))]
     timer.mark("grip")
     closed_to = gripper.opening()
     if closed_to < cfg.empty_opening_m or not touched:
         lift_empty(cell, cfg, path[-1])
-        release_and_home(cell, cfg, over_bin=False)
+        sim("lift")
+        release_and_home(cell, cfg, over_bin=False, timer=timer)
         timer.mark("lift")
         return result("empty", detail=f"jaws closed to {closed_to * 1000:.1f} mm on nothing", flipped=flipped)
     z_before = {b: world.body_pose(b)[0][2] for b in scene_objects}
 
     _lift(cell, cfg, path[-1])
-    world.step(world.steps_for(cfg.hold_after_lift_s))
+    sim("lift")
+    _hold(cell, cfg, scene_objects)
     if cfg.shake:
         _shake(cell, cfg)
+    sim("hold")
     timer.mark("lift")
 
     if _physics_broken(cell, scene_objects, cfg):
@@ -274,17 +332,17 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
             and not pb.getContactPoints(b, cell.table_id)]
     lifted = held[0] if held else None
     if lifted is None:
-        release_and_home(cell, cfg, over_bin=False)
+        release_and_home(cell, cfg, over_bin=False, timer=timer)
         timer.mark("motion")
         return result("slipped", touched_objects=touched, detail="object lost during lift or hold", flipped=flipped)
     if target is not None and target not in held:
-        release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
+        release_and_home(cell, cfg, over_bin=cfg.drop_in_bin, timer=timer, held=[lifted])
         timer.mark("motion")
         return result("wrong_object", lifted_object=lifted, touched_objects=touched, flipped=flipped)
     if target is not None:
         lifted = target
     if finish_motion or len(scene_objects) > 1:
-        release_and_home(cell, cfg, over_bin=cfg.drop_in_bin)
+        release_and_home(cell, cfg, over_bin=cfg.drop_in_bin, timer=timer, held=[lifted])
     timer.mark("motion")
     return result("success", lifted_object=lifted, touched_objects=touched, flipped=flipped)
 
@@ -309,8 +367,30 @@ def _lift(cell, cfg: AttemptConfig, q_grasp: np.ndarray) -> None:
         seed = res.q
     if not waypoints:  # cannot lift straight: go straight up in joint space toward home
         waypoints = [ik.DEFAULT_SEED]
-    for q in waypoints:
-        arm.move_to(q, duration_s=cfg.lift_time_s / len(waypoints))
+    for i, q in enumerate(waypoints, start=1):
+        arm.move_to(q, duration_s=cfg.lift_time_s / len(waypoints), settle=cfg.waypoint_settle or i == len(waypoints))
+
+
+def _hold(cell, cfg: AttemptConfig, objects: list[int]) -> None:
+    """The hold after lifting: ``hold_after_lift_s``, or (``hold_rest_s`` > 0) until every object of
+    ``objects`` has been still for ``hold_rest_s`` (checked every 10 steps, with the scene settle
+    thresholds of :meth:`~sbgrasp.sim.world.World.is_still`): the arm holds still, so a scene at rest
+    stays at rest and the rest of the hold would decide nothing."""
+    world = cell.world
+    total = world.steps_for(cfg.hold_after_lift_s)
+    if cfg.hold_rest_s <= 0:
+        world.step(total)
+        return
+    chunk = min(10, total)
+    need = world.steps_for(cfg.hold_rest_s)
+    done = still_for = 0
+    while done < total:
+        n = min(chunk, total - done)
+        world.step(n)
+        done += n
+        still_for = still_for + n if all(world.is_still(b) for b in objects) else 0
+        if still_for >= need:
+            return
 
 
 def _shake(cell, cfg: AttemptConfig) -> None:
@@ -329,23 +409,50 @@ def _shake(cell, cfg: AttemptConfig) -> None:
             arm.move_to(res.q, duration_s=cfg.shake_move_time_s)
 
 
-def _release_and_home(cell, cfg: AttemptConfig, over_bin: bool) -> None:
-    """Carry to the bin (optionally), open, and return to the home posture."""
+def _release_and_home(cell, cfg: AttemptConfig, over_bin: bool, timer: _PhaseTimer | None = None,
+                      held: list[int] | None = None) -> None:
+    """Carry to the bin (optionally), release, and return to the home posture. ``held``: the objects
+    in the hand (pybullet ids), which ``bin_release="remove"`` takes out of the simulation over the
+    bin (moved into the bin, at rest: the caller removes them before the next step)."""
     arm, gripper = cell.arm, cell.gripper
+    sim = timer.sim_mark if timer is not None else _no_op
     if over_bin:
         arm.move_to(cell.q_bin)
+        sim("transport")
+        if cfg.bin_release == "remove" and held:
+            _into_bin(cell, held)
+            gripper.command_open(diana7.MAX_OPENING_M)  # the jaws open during the next move
+            if np.allclose(cell.q_bin, cell.q_home):
+                return
+            arm.move_to(cell.q_home)
+            sim("home")
+            return
         gripper.open_to(diana7.MAX_OPENING_M, max_time_s=cfg.open_max_time_s)
         cell.world.step(cell.world.steps_for(cfg.release_settle_s))
     else:
         gripper.open_to(diana7.MAX_OPENING_M, max_time_s=cfg.open_max_time_s)
+    sim("release")
     arm.move_to(cell.q_home)
+    sim("home")
 
 
-def _retreat(cell, cfg: AttemptConfig, back_to: np.ndarray | None = None) -> None:
+def _into_bin(cell, bodies: list[int]) -> None:
+    """Put ``bodies`` at rest on the bin's floor (where the open jaws would drop them), one above
+    the other; ``cell.in_bin`` holds for each."""
+    pb = cell.world.pb
+    bx, by = cell.config.bin_centre_xy_m
+    for k, b in enumerate(bodies):
+        pb.resetBasePositionAndOrientation(b, [bx, by, diana7.TABLE_TOP_Z_M + 0.02 + 0.05 * k], [0.0, 0.0, 0.0, 1.0])
+        pb.resetBaseVelocity(b, [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+
+def _retreat(cell, cfg: AttemptConfig, back_to: np.ndarray | None = None, timer: _PhaseTimer | None = None) -> None:
     arm = cell.arm
     if back_to is not None:
         arm.move_to(back_to, duration_s=cfg.retreat_time_s)
     arm.move_to(cell.q_home)
+    if timer is not None:
+        timer.sim_mark("retreat")
 
 
 def _physics_broken(cell, objects: list[int], cfg: AttemptConfig) -> bool:

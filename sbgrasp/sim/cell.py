@@ -28,9 +28,10 @@ def default_physics() -> PhysicsConfig:
     """The physics the harness uses; chosen by measurement (see README, "Physics settings").
 
     Parts lighter than 5 g (the plastic nut and bolt) are simulated at 5 g: at their built mass
-    the 80 N grip flings them off the table (README, "Mass floor").
+    the 80 N grip flings them off the table (README, "Mass floor"). Objects at rest sleep from the
+    first attempt on (PyBullet's own threshold, 0.05; docs/guide/cell.md, "Simulated time per attempt").
     """
-    return PhysicsConfig(dt_s=1.0 / 240.0, solver_iterations=150, min_object_mass_kg=0.005)
+    return PhysicsConfig(dt_s=1.0 / 240.0, solver_iterations=150, min_object_mass_kg=0.005, sleep_threshold=0.05)
 
 
 @dataclass(frozen=True)

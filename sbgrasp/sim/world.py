@@ -73,7 +73,11 @@ class PhysicsConfig:
     table and of objects without their own value; restitution of everything;
     min_object_mass_kg: objects (:meth:`World.load_object`) lighter than this are simulated at
     this mass, their inertia scaled alike (0: as built; an 80 N grip on a 1 g part is a stiff
-    contact that the solver may resolve by flinging the part).
+    contact that the solver may resolve by flinging the part); sleep_threshold: objects handed to
+    :meth:`World.allow_sleep` are deactivated by PyBullet once their squared velocity (m^2/s^2 and
+    rad^2/s^2) has stayed below it for 2 s (PyBullet's fixed timeout), and woken by the first contact
+    of a moving body: a sleeping object costs the solver nothing (0: objects never sleep, as in
+    results files written before this setting).
     """
 
     dt_s: float = 1.0 / 1000.0
@@ -88,6 +92,7 @@ class PhysicsConfig:
     enable_cone_friction: bool = True
     deterministic_overlapping_pairs: bool = True
     min_object_mass_kg: float = 0.0
+    sleep_threshold: float = 0.0
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -179,6 +184,15 @@ class World:
                 k = floor / mass
                 self.pb.changeDynamics(body, -1, mass=floor, localInertiaDiagonal=[k * float(v) for v in inertia])
         return body
+
+    def allow_sleep(self, body_ids) -> None:
+        """Let the bodies sleep once at rest (``physics.sleep_threshold``; nothing when it is 0)."""
+        thr = float(self.physics.sleep_threshold)
+        if thr <= 0:
+            return
+        for b in body_ids:
+            self.pb.changeDynamics(b, -1, activationState=self.pb.ACTIVATION_STATE_ENABLE_SLEEPING,
+                                   sleepThreshold=thr)
 
     def remove_body(self, body_id: int) -> None:
         self.pb.removeBody(body_id)

@@ -135,8 +135,11 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
     cell = genv.grasp_cell
     options = {"object": spec.object_name, "pose_index": spec.pose_index} if spec.kind == "isolated" else None
     t0 = time.perf_counter()
+    world = cell.cell.world
+    steps0 = world.steps_total
     obs, info = env.reset(seed=spec.seed, options=options)
     reset_s = time.perf_counter() - t0
+    scene_sim_s = (world.steps_total - steps0) * world.physics.dt_s
     placed = [o.name for o in cell.scene.objects]
     catalogue = cell.catalogue
     rows: list[dict] = []
@@ -232,6 +235,7 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         rec.objects_moved = int(sum(d > protocol.repeat_distance_m for _, d in disturbance))
         rec.disturbance_m = disturbance
         rec.timings_s, rec.sim_time_s = timings, float(report.result.sim_time_s)
+        rec.sim_phases_s = {k: float(v) for k, v in report.result.sim_phases_s.items()}
         success = rec.success
         if attributing and not success:
             _attribute_into(rec, attribution, dataclasses.replace(inp, privileged=truth, probe=probe))
@@ -254,7 +258,8 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         trial=spec.index, seed=spec.seed, kind=spec.kind, status="done", error=None, retries=0,
         objects=placed, objects_placed=len(placed), removed=removed, objects_removed=len(removed),
         attempts=len(rows), successes=sum(r["success"] for r in rows), end_reason=end_reason,
-        wall_s=time.perf_counter() - t_start, reset_s=reset_s, pose_index=spec.pose_index,
+        wall_s=time.perf_counter() - t_start, reset_s=reset_s, scene_sim_s=round(scene_sim_s, 9),
+        pose_index=spec.pose_index,
         object=spec.object_name, scene_removed_while_settling=cell.scene.manifest.removed,
         video=recorder.path if recorder is not None and recorder.path else None, started_at=started_at,
         worker_pid=os.getpid(),

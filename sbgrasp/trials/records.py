@@ -87,9 +87,10 @@ class AttemptRecord(_Record):
     candidates dropped as repeats of failed grasps; ``fallen``: objects that left the table;
     ``disturbance_m``: [name, metres] each object not lifted moved, ``objects_moved`` those that
     moved more than the protocol's repeat distance; ``timings_s``: wall-clock seconds per phase;
-    ``sim_time_s``: simulated seconds; ``attribution*``: with ``--attribute-failures``, after a
-    failed attempt, whether the physics oracle found a grasp that succeeds ("detector") or not
-    ("cell"), its rehearsals and seconds. The runner's ``no_grasp`` rows have no ``grasp_frame``,
+    ``sim_time_s``: simulated seconds, ``sim_phases_s`` the same per motion phase
+    (:data:`sbgrasp.sim.attempt.SIM_PHASES`; absent in runs written before it); ``attribution*``:
+    with ``--attribute-failures``, after a failed attempt, whether the physics oracle found a grasp
+    that succeeds ("detector") or not ("cell"), its rehearsals and seconds. The runner's ``no_grasp`` rows have no ``grasp_frame``,
     ``fallen`` or disturbance fields.
     """
 
@@ -119,6 +120,7 @@ class AttemptRecord(_Record):
     disturbance_m: list = UNSET
     timings_s: dict = UNSET
     sim_time_s: float = UNSET
+    sim_phases_s: dict = UNSET
     attribution: str = UNSET
     attribution_rehearsals: int = UNSET
     attribution_s: float = UNSET
@@ -131,7 +133,8 @@ class TrialRecord(_Record):
 
     ``objects``: the names placed (``objects_placed`` of them); ``removed``: lifted out, in order;
     ``end_reason``: why a done trial ended ("cleared", "max_attempts", "no_grasp",
-    "consecutive_failures"); ``reset_s``: wall-clock seconds of the scene build;
+    "consecutive_failures"); ``reset_s``: wall-clock seconds of the scene build, ``scene_sim_s`` its
+    simulated seconds (objects dropped and settled; absent in runs written before it);
     ``scene_removed_while_settling``: objects the scene builder dropped before the first attempt;
     ``video`` (path or None), ``video_frames``, ``video_render_s``: the trial's video, when recorded;
     ``started_at``: when the trial started (epoch seconds; where a run's start-up ends);
@@ -156,6 +159,7 @@ class TrialRecord(_Record):
     end_reason: str = UNSET
     wall_s: float = UNSET
     reset_s: float = UNSET
+    scene_sim_s: float = UNSET
     pose_index: int | None = UNSET
     object: str | None = UNSET
     scene_removed_while_settling: list = UNSET

@@ -519,6 +519,9 @@ def report_blocks(summary: dict, config: dict, run_dir: Path, plots: dict[str, s
         thr.append(f"mean trial wall time {timing['mean_trial_wall_s']:.2f} s")
     if timing.get("mean_sim_time_s") is not None:
         thr.append(f"mean simulated time per attempt {timing['mean_sim_time_s']:.2f} s")
+    if timing.get("mean_sim_phases_s"):
+        thr.append("simulated seconds per executed attempt by phase: "
+                   + ", ".join(f"{k} {v:.2f}" for k, v in timing["mean_sim_phases_s"].items()))
     if thr:
         blocks.append(("p", "Throughput: " + "; ".join(thr) + "."))
     if "timing" in plots:

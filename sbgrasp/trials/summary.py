@@ -283,12 +283,19 @@ def _timing(attempts: list[dict], done: list[dict]) -> dict:
     grand = sum(totals.values())
     wall = sum(_num(t.get("wall_s")) for t in done)
     sim = sum(_num(a.get("sim_time_s")) for a in attempts)
+    with_phases = [a["sim_phases_s"] for a in attempts if isinstance(a.get("sim_phases_s"), dict)]
+    sim_phases: dict[str, float] = {}
+    for ph in with_phases:
+        for k, v in ph.items():
+            sim_phases[k] = sim_phases.get(k, 0.0) + _num(v)
     return {
         "mean_s": {p: (totals[p] / n if n else None) for p in phases},
         "total_s": totals,
         "share": {p: (totals[p] / grand if grand > 0 else None) for p in phases},
         "mean_attempt_s": grand / n if n else None,
         "mean_sim_time_s": sim / n if n else None,
+        # simulated seconds per phase, over the executed attempts that record them (no_grasp: none)
+        "mean_sim_phases_s": ({k: v / len(with_phases) for k, v in sim_phases.items()} if with_phases else None),
         "wall_s_total": wall,
         "mean_trial_wall_s": wall / len(done) if done else None,
         "trials_per_minute": 60.0 * len(done) / wall if wall > 0 else None,
