@@ -134,7 +134,24 @@ def _rng(seed: int, factor: str, *keys: int) -> np.random.Generator:
 
 
 @dataclass(frozen=True)
-class CameraCalibration:
+class _PoseErrorStd:
+    """A seeded pose error: per-axis standard deviations of its translation (millimetres) and of its
+    rotation vector (degrees); what the frames are is the subclass's. Off when both are 0."""
+
+    translation_std_mm: float = 0.0
+    rotation_std_deg: float = 0.0
+
+    def __post_init__(self):
+        _check_non_negative(self, "translation_std_mm", "millimetres, per-axis standard deviation")
+        _check_non_negative(self, "rotation_std_deg", "degrees, per-axis standard deviation")
+
+    @property
+    def active(self) -> bool:
+        return self.translation_std_mm > 0 or self.rotation_std_deg > 0
+
+
+@dataclass(frozen=True)
+class CameraCalibration(_PoseErrorStd):
     """Eye-to-hand extrinsic calibration error, drawn once per trial.
 
     translation_std_mm: per-axis standard deviation of the camera position error (millimetres,
@@ -144,17 +161,7 @@ class CameraCalibration:
     rendered from ``T_nominal @ offset``.
     """
 
-    translation_std_mm: float = 0.0
-    rotation_std_deg: float = 0.0
     _family = "camera"
-
-    def __post_init__(self):
-        _check_non_negative(self, "translation_std_mm", "millimetres, per-axis standard deviation")
-        _check_non_negative(self, "rotation_std_deg", "degrees, per-axis standard deviation")
-
-    @property
-    def active(self) -> bool:
-        return self.translation_std_mm > 0 or self.rotation_std_deg > 0
 
 
 @dataclass(frozen=True)
@@ -197,7 +204,7 @@ class StereoDepth:
 
 
 @dataclass(frozen=True)
-class ExecutionError:
+class ExecutionError(_PoseErrorStd):
     """The TCP misses the commanded grasp pose by a seeded offset per attempt.
 
     translation_std_mm: per-axis standard deviation of the position offset (millimetres, grasp
@@ -205,17 +212,7 @@ class ExecutionError:
     rotation-vector offset (degrees, about the grasp point).
     """
 
-    translation_std_mm: float = 0.0
-    rotation_std_deg: float = 0.0
     _family = "execution"
-
-    def __post_init__(self):
-        _check_non_negative(self, "translation_std_mm", "millimetres, per-axis standard deviation")
-        _check_non_negative(self, "rotation_std_deg", "degrees, per-axis standard deviation")
-
-    @property
-    def active(self) -> bool:
-        return self.translation_std_mm > 0 or self.rotation_std_deg > 0
 
 
 @dataclass(frozen=True)
