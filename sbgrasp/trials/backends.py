@@ -460,61 +460,165 @@ def _run_inline(job, specs, on_attempt, on_trial, on_error, max_retries, should_
         worker.close()
 
 
-def run_ray(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
-            address: str | None = None, max_retries: int = 1, should_stop: Callable[[], bool] | None = None) -> None:
-    """Run trials as Ray tasks (a local Ray on loopback, or the cluster at ``address``).
+#: a Ray worker process's trial worker, kept for the tasks that follow with the same job (Ray
+#: reuses a task's worker process): (job key, :class:`_TrialWorker`)
+_RAY_WORKER: list = []
 
-    Each task builds a worker for its trial; attempt rows come back with the trial.
-    A task whose process dies is retried once by Ray (``max_retries``). Once ``should_stop()``
-    is true the tasks not finished yet are cancelled (their trials stay unstarted).
-    """
+#: seconds to wait for the head's TCP port to answer before a run on ``--address`` gives up
+RAY_CONNECT_TIMEOUT_S = 10.0
+
+
+class RayClusterUnreachable(ConnectionError):
+    """The Ray cluster at ``--address`` does not answer, or refuses this client (token, version)."""
+
+
+def _import_ray():
     try:
         import ray
     except ImportError as exc:
-        raise RuntimeError("the ray backend needs Ray: pip install 'sbgrasp[ray]'") from exc
-    started_here = False
-    if not ray.is_initialized():
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False,
-                     _node_ip_address="127.0.0.1")
-        started_here = True
+        raise RuntimeError("the ray backend needs Ray: pip install 'sbgrasp[ray]' (or 'ray[default]')") from exc
+    return ray
 
-    # portable floating point in the actors' processes, as in local workers (sbgrasp.core.numerics)
-    @ray.remote(max_retries=max_retries, num_cpus=1, runtime_env={"env_vars": child_environment()})
-    def trial_task(job_dict, spec_dict):
-        worker = _TrialWorker(Job(**job_dict))
-        rows: list = []
+
+def _split_ray_address(address: str) -> tuple[str, int] | None:
+    """(host, port) of a Ray address ``HOST:PORT`` or ``ray://HOST:PORT``; None for ``auto``
+    (Ray finds the cluster itself). ValueError for anything else."""
+    text = str(address).strip()
+    if text == "auto":
+        return None
+    rest = text[len("ray://"):] if text.startswith("ray://") else text
+    host, sep, port = rest.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--address must be HOST:PORT (the head's GCS port, 6379 unless `ray start --head "
+                         f"--port` chose another), ray://HOST:PORT or auto, got {address!r}")
+    return host, int(port)
+
+
+def check_ray_address(address: str | None, timeout_s: float = RAY_CONNECT_TIMEOUT_S) -> None:
+    """Fail fast, before a run writes anything, where ``--backend ray`` cannot work: Ray not
+    installed (RuntimeError), a malformed address (ValueError), or nothing answering on the
+    head's port within ``timeout_s`` seconds (:class:`RayClusterUnreachable`; Ray itself would
+    keep retrying for minutes). ``address`` None: a local Ray is started, nothing to check."""
+    import socket
+
+    _import_ray()
+    if not address:
+        return
+    hostport = _split_ray_address(address)
+    if hostport is None:
+        return
+    try:
+        with socket.create_connection(hostport, timeout=timeout_s):
+            pass
+    except OSError as exc:
+        raise RayClusterUnreachable(
+            f"no Ray cluster answers at {address} ({exc.strerror or exc}); start its head with "
+            "`ray start --head --port PORT` (docs/guide/cluster.md) and give --address HOST:PORT") from exc
+
+
+def _ray_init(ray, address: str | None, workers: int) -> None:
+    """Join the cluster at ``address``, or start a local Ray with ``workers`` CPUs on 127.0.0.1."""
+    if address:
+        check_ray_address(address)
         try:
-            _, trial = worker.run(TrialSpec(**spec_dict), on_attempt=rows.append)
-        finally:
-            worker.close()
-        return rows, trial
+            ray.init(address=address, log_to_driver=False)
+        except ConnectionError as exc:  # ray.exceptions.AuthenticationError and friends
+            raise RayClusterUnreachable(f"cannot join the Ray cluster at {address}: {exc}") from exc
+    else:
+        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
 
+
+def _ray_trial(job_dict: dict, spec_dict: dict):
+    """A Ray task's body: run one trial with this process's worker (built at its first trial,
+    reused while the job stays the same). Returns (attempt rows, trial row, node address)."""
+    import json
+
+    key = json.dumps(job_dict, sort_keys=True, default=str)
+    if _RAY_WORKER and _RAY_WORKER[0] != key:  # another run's job: its worker goes
+        old = _RAY_WORKER[1]
+        _RAY_WORKER.clear()
+        old.close()
+    if not _RAY_WORKER:
+        _RAY_WORKER.extend([key, _TrialWorker(Job(**job_dict))])
+    rows: list = []
+    _, trial = _RAY_WORKER[1].run(TrialSpec(**spec_dict), on_attempt=rows.append)
+    return rows, trial
+
+
+def _ray_error_kind(ray, exc: BaseException) -> str:
+    """The :data:`ERROR_KINDS` kind of a failed Ray task: ``"worker"`` when its process or node
+    died (or its result was lost with a node), else the task's own exception's kind."""
+    lost = tuple(getattr(ray.exceptions, n) for n in ("WorkerCrashedError", "NodeDiedError", "ObjectLostError",
+                                                      "OwnerDiedError", "LocalRayletDiedError",
+                                                      "ActorDiedError", "TaskCancelledError")
+                 if hasattr(ray.exceptions, n))
+    if isinstance(exc, lost):
+        return "worker"
+    return error_kind(getattr(exc, "cause", None) or exc)  # a RayTaskError carries the task's exception
+
+
+def run_ray(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
+            address: str | None = None, max_retries: int = 1, should_stop: Callable[[], bool] | None = None) -> None:
+    """Run trials as Ray tasks, at most ``workers`` at a time (a local Ray with ``workers`` CPUs
+    on 127.0.0.1, or the cluster at ``address``: there ``workers`` is how many of its CPUs the run
+    takes at once).
+
+    Each task takes one CPU and runs one trial in a Ray worker process, which builds its
+    environment and detector at its first trial and keeps them for the next ones (as a local
+    worker does). Attempt rows come back with the trial, so a trial lost with its node leaves no
+    row. A trial whose task fails (an exception, a worker process or node that died, a result
+    lost with its node) is submitted again, up to ``max_retries`` times, by this process (Ray's
+    own retries are off, so the count is the trial row's ``retries``, as with the local backend);
+    then it is an error row (a resume runs it again). Once ``should_stop()`` is true no further
+    trial is submitted (those in flight finish), so the rest stay unstarted for a resume. Callbacks
+    as for :func:`run_local`. The callbacks run in this process; a run killed here loses only the
+    trials in flight (Ray cancels the tasks of a driver that dies).
+    """
     import dataclasses
 
-    refs = {trial_task.remote(dataclasses.asdict(job), s.to_dict()): s for s in specs}
+    if workers < 1:
+        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    ray = _import_ray()
+    started_here = False
+    if not ray.is_initialized():
+        _ray_init(ray, address, workers)
+        started_here = True
+    # portable floating point in the task processes, as in local workers (sbgrasp.core.numerics)
+    trial_task = ray.remote(num_cpus=1, max_retries=0, runtime_env={"env_vars": child_environment()})(_ray_trial)
+    job_dict = dataclasses.asdict(job)
+    pending = list(specs)
+    retries: dict[int, int] = {}
+    in_flight: dict = {}  # ref -> spec
     try:
-        remaining = list(refs)
-        while remaining:
-            done, remaining = ray.wait(remaining, num_returns=1)
+        while pending or in_flight:
+            while pending and len(in_flight) < workers and not _stopping(should_stop):
+                spec = pending.pop(0)
+                in_flight[trial_task.remote(job_dict, spec.to_dict())] = spec
+            if not in_flight:
+                break  # stopped: the rest stay unstarted
+            done, _ = ray.wait(list(in_flight), num_returns=1)
             for ref in done:
-                spec = refs[ref]
+                spec = in_flight.pop(ref)
                 try:
                     rows, trial = ray.get(ref)
-                except Exception as exc:  # task error or a worker that died past its retries
-                    cause = getattr(exc, "cause", None) or exc  # a RayTaskError carries the task's exception
-                    on_error(spec, f"{type(exc).__name__}: {exc}", max_retries, error_kind(cause))
-                    if _stopping(should_stop):
-                        for r in remaining:
-                            ray.cancel(r)
-                        remaining = []
-                        break
+                except Exception as exc:  # noqa: BLE001 - the trial's exception, or its process / node died
+                    n = retries.get(spec.index, 0)
+                    if n < max_retries:
+                        retries[spec.index] = n + 1
+                        pending.insert(0, spec)
+                    else:
+                        on_error(spec, f"{type(exc).__name__}: {exc}", n, _ray_error_kind(ray, exc))
                     continue
                 for row in rows:
                     on_attempt(row)
+                trial["retries"] = retries.get(spec.index, 0)
                 on_trial(trial)
     finally:
+        for ref in in_flight:
+            try:
+                ray.cancel(ref, force=True)
+            except Exception:  # noqa: BLE001 - a task that finished or whose node is gone
+                pass
         if started_here:
             ray.shutdown()

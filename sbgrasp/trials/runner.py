@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sbgrasp.core.numerics import numerics_mismatch
-from sbgrasp.trials.backends import Job, LocalPool, WorkerCrash, run_local, run_ray
+from sbgrasp.trials.backends import Job, LocalPool, WorkerCrash, check_ray_address, run_local, run_ray
 from sbgrasp.trials.protocol import Protocol, trial_list
 from sbgrasp.trials.records import TrialRecord
 from sbgrasp.trials.results import ResultsWriter, finished_trials, load_config, prepare_resume
@@ -83,6 +83,8 @@ def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     out = Path(options.out_dir)
     _check_options(options)
     _check_out_dir(out, options.resume)  # before anything slow: a re-run into a used --out fails at once
+    if options.backend == "ray":  # Ray missing, a malformed --address or no cluster there: before anything is written
+        check_ray_address(options.ray_address)
     catalogue = load_catalogue()
     specs = trial_list(protocol, catalogue, options.limit)
     if not specs:
