@@ -17,10 +17,11 @@ dies is a machine that is lost. What keeps every Ray address on 127.0.0.1 (Ray 2
 * token authentication (the default of 2.61 for every cluster) with a token made for this
   cluster, passed in ``RAY_AUTH_TOKEN`` (never written to ``~/.ray``).
 
-Ray's C++ gRPC servers (GCS, raylets, object managers) still listen on the wildcard address:
-Ray has no setting for it. They only take requests that carry the token, and
-:meth:`LoopbackCluster.remote_peers` lists every connection of the cluster's processes to an
-address other than loopback (the tests assert there is none). The health checks are tightened
+With the node address 127.0.0.1, Ray's servers (GCS, raylets, object managers, agents, the
+client server) listen on 127.0.0.1 only (with the interface address they listen on the
+wildcard address); :meth:`LoopbackCluster.foreign_listeners` and
+:meth:`LoopbackCluster.remote_peers` list every listening socket and connection of the
+cluster's processes on an address other than loopback (the tests assert there is none). The health checks are tightened
 (``RAY_health_check_*``: 0.5 s period, 3 failures) so that a killed node is declared dead in
 about 2 s instead of about 15 s.
 """
@@ -42,6 +43,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 WORKER_RESOURCE = "sbgrasp_test_worker_node"
+OBJECT_STORE_BYTES = 100 * 1024 * 1024  # per node (trial results are kilobytes; Ray's default is 30 % of RAM)
 
 #: the environment of the cluster's nodes: token authentication, no usage stats, quick health checks
 NODE_ENV = {
@@ -124,7 +126,8 @@ class LoopbackCluster:
     def _start_node(self, name: str, args: list[str]) -> None:
         log = open(self.tmp / f"{name}.log", "wb")
         cmd = [sys.executable, "-c", _RAY_START, "start", "--block", "--node-ip-address", "127.0.0.1",
-               "--temp-dir", str(self.tmp / "ray"), "--disable-usage-stats", *_node_ports(), *args]
+               "--temp-dir", str(self.tmp / "ray"), "--disable-usage-stats",
+               "--object-store-memory", str(OBJECT_STORE_BYTES), *_node_ports(), *args]
         self.procs[name] = subprocess.Popen(cmd, env=self.node_env, stdout=log, stderr=subprocess.STDOUT,
                                             start_new_session=True, cwd=str(self.tmp))
         log.close()
@@ -236,6 +239,24 @@ class LoopbackCluster:
                         continue
                     if not (_loopback(c.raddr.ip) and _loopback(c.laddr.ip)):
                         out.append(f"{pid} {title} {c.laddr.ip}:{c.laddr.port} -> {c.raddr.ip}:{c.raddr.port}")
+        return out
+
+    def foreign_listeners(self) -> list[str]:
+        """``pid name address:port`` of every listening TCP socket of the cluster's processes on an
+        address other than loopback (a wildcard address counts): none is expected."""
+        psutil = _psutil()
+        out = []
+        for name in self.procs:
+            for pid in self.node_pids(name):
+                try:
+                    proc = psutil.Process(pid)
+                    conns = proc.net_connections(kind="tcp")
+                    title = proc.name()
+                except (psutil.NoSuchProcess, psutil.AccessDenied):
+                    continue
+                for c in conns:
+                    if c.status == psutil.CONN_LISTEN and not _loopback(c.laddr.ip):
+                        out.append(f"{pid} {title} {c.laddr.ip}:{c.laddr.port}")
         return out
 
     def logs(self, tail_chars: int = 3000) -> str:
