@@ -5,6 +5,9 @@
 #
 # Environment:
 #   PYTHON                   interpreter to install into (default python3)
+#   SBGRASP_EXTRAS           the extras sbgrasp is installed with (default dev,video); CI (.ci/run)
+#                            adds ray, for the Ray backend and its cluster tests:
+#                              SBGRASP_EXTRAS=dev,video,ray bash scripts/setup.sh
 #   SBGRASP_TORCH_INDEX_URL  pip index to install torch from, e.g. PyTorch's CPU wheels:
 #                              SBGRASP_TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu bash scripts/setup.sh
 #                            On Linux a plain `pip install torch` from PyPI brings the CUDA build
@@ -15,6 +18,11 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PYTHON:-python3}
+EXTRAS=${SBGRASP_EXTRAS:-dev,video}
+if ! [[ "$EXTRAS" =~ ^[a-z]+(,[a-z]+)*$ ]]; then
+  echo "scripts/setup.sh: SBGRASP_EXTRAS must be a comma-separated list of extras (dev, video, ray), got '$EXTRAS'" >&2
+  exit 2
+fi
 TORCH_VERSION=2.13.0
 if ! ldconfig -p 2>/dev/null | grep -q "libusb-1.0.so.0"; then
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
@@ -31,5 +39,8 @@ elif [ -n "${SBGRASP_TORCH_INDEX_URL:-}" ]; then
   echo "torch $($PY -c 'import torch; print(torch.__version__)') is already installed:" \
        "SBGRASP_TORCH_INDEX_URL not used (uninstall torch first to switch builds)"
 fi
-$PY -m pip install -q -e ".[dev,video]"
+$PY -m pip install -q -e ".[$EXTRAS]"
+if [[ ",$EXTRAS," == *",ray,"* ]]; then
+  $PY -c "import ray; print('Ray', ray.__version__, 'installed (the ray extra)')"
+fi
 $PY -c "import open3d, coacd, pybullet, torch, gymnasium, trimesh; print('sbgrasp environment ready: torch', torch.__version__, '(CUDA ' + torch.version.cuda + ')' if torch.version.cuda else '(CPU build)')"
