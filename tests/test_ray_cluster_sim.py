@@ -3,13 +3,16 @@
 One cluster for the module: a head and a worker node with one CPU each, bound to 127.0.0.1,
 with token authentication. The tests, in order:
 
+0. without ``--address`` the run's own Ray registers under 127.0.0.1 and listens and connects
+   on loopback only;
 1. every node registers under 127.0.0.1, no process of the cluster talks to or listens on an
    address other than loopback, and ``sbgrasp trials --backend ray --address HEAD`` with two
    workers runs trials on both nodes and gives attempts identical to the local backend's;
-2. the worker node killed (every process of it, SIGKILL) while it runs a trial: the run still
+2. a client without the cluster's token (none, or a wrong one) is refused with one line;
+3. the worker node killed (every process of it, SIGKILL) while it runs a trial: the run still
    finishes, every trial exactly once, the lost trial run again (``retries`` 1), attempts
    identical to the local run;
-3. the run's driver killed mid-run, then ``--resume`` on the cluster (the head alone now):
+4. the run's driver killed mid-run, then ``--resume`` on the cluster (the head alone now):
    every trial exactly once, attempts identical to the local run.
 
 Skipped, with the reason, where Ray is not installed (``pip install 'sbgrasp[ray]'``).
@@ -93,6 +96,32 @@ def _run_watching(cmd: list[str], env: dict, cluster: LoopbackCluster, on_busy=N
     return proc.returncode, out, seen
 
 
+LOCAL_RAY = """
+import json, psutil, ray
+from sbgrasp.trials import backends
+backends._ray_init(ray, None, 1)
+addresses = sorted({n["NodeManagerAddress"] for n in ray.nodes()})
+foreign = []
+for p in psutil.Process().children(recursive=True):
+    for c in p.net_connections(kind="tcp"):
+        ends = [c.laddr.ip] + ([c.raddr.ip] if c.raddr else [])
+        if not all(e.startswith("127.") or e in ("::1", "::ffff:127.0.0.1") for e in ends):
+            foreign.append(f"{p.name()} {c.laddr} {c.raddr} {c.status}")
+ray.shutdown()
+print("RESULT=" + json.dumps({"addresses": addresses, "foreign": foreign}))
+"""
+
+
+def test_a_run_without_address_starts_its_ray_on_loopback_only():
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    r = subprocess.run([sys.executable, "-c", "import ray; " + LOCAL_RAY], env=env, capture_output=True, text=True,
+                       timeout=180, cwd=str(REPO))
+    lines = [line for line in r.stdout.splitlines() if line.startswith("RESULT=")]
+    assert r.returncode == 0 and lines, r.stdout + r.stderr
+    result = json.loads(lines[0][len("RESULT="):])
+    assert result == {"addresses": ["127.0.0.1"], "foreign": []}, result
+
+
 @pytest.fixture(scope="module")
 def cluster():
     with LoopbackCluster(head_cpus=1, worker_cpus=1) as c:
@@ -125,6 +154,21 @@ def test_loopback_cluster_runs_trials_on_both_nodes_identical_to_local(cluster, 
     _assert_same_as_local(out, local_run)
     config = json.loads((out / "config.json").read_text())
     assert config["backend"] == "ray" and config["workers"] == 2
+
+
+@pytest.mark.parametrize("token", ["wrong", None])
+def test_a_client_without_the_clusters_token_is_refused_with_one_line(cluster, tmp_path, token):
+    env = {k: v for k, v in cluster.env.items() if k != "RAY_AUTH_TOKEN"}
+    env["HOME"] = str(tmp_path)  # no ~/.ray/auth_token to fall back on
+    if token:
+        env["RAY_AUTH_TOKEN"] = token * 8
+    out = tmp_path / "ray"
+    r = subprocess.run(_cli("--backend", "ray", "--address", cluster.address, "--out", str(out)), env=env,
+                       cwd=str(REPO), capture_output=True, text=True, timeout=120)
+    err = [line for line in r.stderr.splitlines() if line.startswith("sbgrasp: error:")]
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert len(err) == 1 and f"cannot join the Ray cluster at {cluster.address}" in err[0], r.stderr
+    assert not (out / "trials.jsonl").exists()
 
 
 def test_a_worker_node_killed_mid_trial_loses_and_duplicates_no_trial(cluster, local_run, tmp_path):

@@ -526,7 +526,21 @@ def _ray_init(ray, address: str | None, workers: int) -> None:
         except ConnectionError as exc:  # ray.exceptions.AuthenticationError and friends
             raise RayClusterUnreachable(f"cannot join the Ray cluster at {address}: {exc}") from exc
     else:
-        ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+        # Ray takes 127.0.0.1 as a request for "this machine" and registers the node under the address
+        # of the outward interface, unless it believes it cannot form a multi-node cluster (its
+        # RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0, read when ray is imported): the same switch, for this call
+        try:
+            from ray._private import ray_constants
+        except ImportError:  # another Ray layout: its default
+            ray_constants = None
+        saved = getattr(ray_constants, "ENABLE_RAY_CLUSTER", None)
+        if saved is not None:
+            ray_constants.ENABLE_RAY_CLUSTER = False
+        try:
+            ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+        finally:
+            if saved is not None:
+                ray_constants.ENABLE_RAY_CLUSTER = saved
 
 
 def _ray_trial(job_dict: dict, spec_dict: dict):
