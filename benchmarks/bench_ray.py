@@ -95,7 +95,7 @@ def main() -> None:
                      "overhead_per_trial_span_s": (on_ray["span_s"] - local["span_s"]) / args.trials})
     print()
     print("| workers | local trials/min | Ray trials/min | Ray start-up (s) "
-          "| Ray overhead per trial (s): wall / trials | identical |")
+          "| Ray overhead/trial (s): wall / trials | identical |")
     print("|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['workers']} | {r['local']['trials_per_min_wall']:.1f} ({r['local']['trials_per_min_span']:.1f}) | "
