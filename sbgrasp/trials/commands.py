@@ -41,10 +41,13 @@ def register(sub) -> None:
                         "stereo depth of thin parts, object and pad friction, mass, pad compliance) or harsh "
                         "(the high end of each range); docs/guide/realism.md")
     p.add_argument("--workers", type=positive_int, default=1, metavar="N",
-                   help="parallel worker processes (default 1)")
+                   help="parallel worker processes (default 1); with --backend ray, trials in flight at once "
+                        "(each takes one of the cluster's CPUs)")
     p.add_argument("--backend", choices=["local", "ray"], default="local",
                    help="where trials run: local worker processes (default) or a Ray cluster")
-    p.add_argument("--address", help="Ray cluster address, with --backend ray (default: start a local Ray on loopback)")
+    p.add_argument("--address", metavar="HOST:PORT",
+                   help="the Ray cluster's head (its GCS port, from `ray start --head --port`), with --backend ray "
+                        "(default: start a local Ray on 127.0.0.1 with --workers CPUs); docs/guide/cluster.md")
     p.add_argument("--video", choices=["none", "failures", "all"], default="none",
                    help="record MP4 videos of no trial (default), the failed ones, or all")
     p.add_argument("--resume", action="store_true",
