@@ -545,7 +545,7 @@ def _ray_init(ray, address: str | None, workers: int) -> None:
 
 def _ray_trial(job_dict: dict, spec_dict: dict):
     """A Ray task's body: run one trial with this process's worker (built at its first trial,
-    reused while the job stays the same). Returns (attempt rows, trial row, node address)."""
+    reused while the job stays the same). Returns (attempt rows, trial row)."""
     import json
 
     key = json.dumps(job_dict, sort_keys=True, default=str)
