@@ -120,12 +120,23 @@ class _ScriptedProbe:
         return AttemptResult(outcome="success" if ok else "slipped", success=ok, max_disturbance_m=moved)
 
 
-def _scripted_oracle(keys, script, **kw):
-    det = PhysicsOracleDetector(perturbations=2, **kw)
-    rows = np.zeros((len(keys), 17))
-    rows[:, 4:13] = np.eye(3).reshape(9)
-    rows[:, 13] = keys
-    det.candidates = lambda inp: rows.copy()
+class _FixedCandidates:
+    """A stand-in for the oracle's candidate sources: always the same rows; counts its calls."""
+
+    def __init__(self, keys):
+        self.rows = np.zeros((len(keys), 17))
+        self.rows[:, 4:13] = np.eye(3).reshape(9)
+        self.rows[:, 13] = keys
+        self.seed, self.calls = 0, 0
+
+    def detect(self, inp):
+        self.calls += 1
+        return self.rows.copy()
+
+
+def _scripted_oracle(keys, script, antipodal_keys=(), **kw):
+    kw.setdefault("perturbations", 2)
+    det = PhysicsOracleDetector(geometric=_FixedCandidates(keys), antipodal=_FixedCandidates(antipodal_keys), **kw)
     inp = DetectorInput(depth_m=np.zeros((4, 4), np.float32), intrinsics=np.eye(3), T_world_cam=np.eye(4),
                         privileged=[object()], probe=_ScriptedProbe(script))
     return det, inp
@@ -150,6 +161,70 @@ def test_physics_oracle_respects_its_rehearsal_budget_and_keeps_every_candidate(
     out = det.detect(inp)
     assert len(inp.probe.calls) == 4 and det.last_stats["confirmed"] == 0
     assert list(out[:, 13]) == list(range(6)) and np.all(out[:, 0] == 0)  # still an attempt to make
+
+
+def test_physics_oracle_by_default_stops_at_the_first_clean_success_without_perturbations():
+    # 0 fails, 1 drags a neighbour 5 cm, 2 succeeds cleanly, 3 would too but is never tried
+    script = {0: (False, 0.0), 1: (True, 0.05), 2: (True, 0.001), 3: (True, 0.0)}
+    det, inp = _scripted_oracle([0, 1, 2, 3], script, perturbations=0)
+    assert PhysicsOracleDetector().perturbations == 0
+    out = det.detect(inp)
+    assert inp.probe.calls == [0, 1, 2]
+    assert list(out[:, 13]) == [2, 1, 0, 3]
+    assert list(out[:, 0]) == [1.0, 0.5, 0.0, 0.0]  # clean 1, disturbing 1 / (2 + 2 P), the rest 0
+    assert det.last_stats["rehearsals"] == 3 and det.last_stats["clean"] == 1 and det.last_stats["confirmed"] == 2
+
+
+def test_physics_oracle_computes_the_antipodal_candidates_only_past_the_first():
+    script = {0: (True, 0.0), 1: (False, 0.0), 10: (True, 0.0), 11: (True, 0.0)}
+    det, inp = _scripted_oracle([0, 1], script, antipodal_keys=[10, 11], perturbations=0)
+    out = det.detect(inp)  # the first geometric candidate decides: no antipodal call, geometric rows only
+    assert det.antipodal.calls == 0 and inp.probe.calls == [0] and not det.last_stats["antipodal"]
+    assert list(out[:, 13]) == [0, 1] and det.last_stats["candidates"] == 2
+    script[0] = (False, 0.0)
+    det, inp = _scripted_oracle([0, 1], script, antipodal_keys=[10, 11], perturbations=0)
+    out = det.detect(inp)  # past the first: the interleaved order, as before
+    assert det.antipodal.calls == 1 and inp.probe.calls == [0, 10] and det.last_stats["antipodal"]
+    assert list(out[:, 13]) == [10, 0, 1, 11]
+    det, inp = _scripted_oracle([], script, antipodal_keys=[10, 11], perturbations=0)
+    assert list(det.detect(inp)[:, 13]) == [10, 11] and inp.probe.calls == [10]  # no geometric candidate
+
+
+def test_physics_oracle_choice_does_not_depend_on_when_the_antipodal_candidates_are_computed():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        geo = list(range(int(rng.integers(0, 6))))
+        anti = list(range(100, 100 + int(rng.integers(0, 6))))
+        script = {k: (bool(rng.random() < 0.4), float(rng.choice([0.0, 0.05]))) for k in geo + anti}
+        budget = int(rng.integers(1, 13))
+        for p in (0, 2):
+            runs = []
+            for lazy in (True, False):
+                det, inp = _scripted_oracle(geo, script, antipodal_keys=anti, perturbations=p,
+                                            antipodal_when_needed=lazy, max_rehearsals=budget)
+                out = det.detect(inp)
+                runs.append((inp.probe.calls, out[:1].tolist(), det.last_stats["confirmed"]))
+            assert runs[0] == runs[1]  # the same rehearsals, the same first grasp and score
+
+
+def test_attribution_oracle_stops_at_the_first_success_clean_or_not():
+    from sbgrasp.detectors.physics_oracle import attribution_oracle
+
+    script = {0: (False, 0.0), 1: (True, 0.05), 2: (True, 0.0)}
+    att = attribution_oracle()
+    assert att.stop_at_first_success and att.perturbations == 0 and att.max_rehearsals == 10
+    det, inp = _scripted_oracle([0, 1, 2], script, perturbations=0, stop_at_first_success=True)
+    out = det.detect(inp)
+    assert inp.probe.calls == [0, 1] and det.last_stats["confirmed"] == 1 and out[0, 13] == 1
+    # the search it replaces (stop at a clean success only) finds a success exactly when this one does
+    for successes in ({}, {1}, {2}, {0, 2}):
+        script = {k: (k in successes, 0.05 if k == 1 else 0.0) for k in range(3)}
+        found = []
+        for first in (True, False):
+            det, inp = _scripted_oracle([0, 1, 2], script, perturbations=0, stop_at_first_success=first)
+            det.detect(inp)
+            found.append(det.last_stats["confirmed"] > 0)
+        assert found[0] == found[1] == bool(successes)
 
 
 def test_protocol_rules_are_validated_and_recorded():
