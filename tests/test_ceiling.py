@@ -150,6 +150,7 @@ def test_physics_oracle_ranks_clean_robust_successes_first_and_stops_there():
     # clean first, then the disturbing successes (least disturbance first), then the rest by rank
     assert list(out[:, 13]) == [3, 2, 1, 0, 4]
     assert out[0, 0] > out[1, 0] == out[2, 0] > 0 and out[3, 0] == out[4, 0] == 0
+    assert np.allclose(out[:3, 0], [1.0, 1 / 6, 1 / 6])  # (4 + robust) / 6 clean, 1/6 disturbing
     assert inp.probe.calls == [0, 1, 2, 3, 3, 3]  # disturbing successes are not perturbed; the clean
     assert det.last_stats["rehearsals"] == 6      # one that survived both perturbations ended the search
     assert det.last_stats["clean"] == 1 and det.last_stats["confirmed"] == 3
@@ -171,7 +172,7 @@ def test_physics_oracle_by_default_stops_at_the_first_clean_success_without_pert
     out = det.detect(inp)
     assert inp.probe.calls == [0, 1, 2]
     assert list(out[:, 13]) == [2, 1, 0, 3]
-    assert list(out[:, 0]) == [1.0, 0.5, 0.0, 0.0]  # clean 1, disturbing 1 / (2 + 2 P), the rest 0
+    assert list(out[:, 0]) == [1.0, 1.0 / 6.0, 0.0, 0.0]  # clean 1, disturbing 1/6, the rest 0
     assert det.last_stats["rehearsals"] == 3 and det.last_stats["clean"] == 1 and det.last_stats["confirmed"] == 2
 
 

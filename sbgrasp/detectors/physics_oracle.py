@@ -53,6 +53,12 @@ from sbgrasp.detectors.oracle import OracleDetector
 from sbgrasp.grasp import GRASP_ARRAY_LEN
 
 
+#: the score of a success that moves another object by more than ``disturbance_m``: below every clean
+#: success (> 1/2) whatever ``perturbations``; 1/6 is the value it had with the two perturbations of the
+#: oracle before issue 32, kept so that the grasps (score column included) of old and new runs compare
+DISTURBING_SCORE = 1.0 / 6.0
+
+
 def _rot_x(angle: float) -> np.ndarray:
     c, s = np.cos(angle), np.sin(angle)
     return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
@@ -113,10 +119,12 @@ class PhysicsOracleDetector:
         return interleave(self.geometric.detect(inp), self.antipodal.detect(inp))[: self.max_candidates]
 
     def score(self, clean: int, robust: int) -> float:
-        """The score of a success: (2 + P + robust) / (2 + 2 P) when clean (1 when it survived all P
-        perturbations), 1 / (2 + 2 P) when it moved another object; P = ``perturbations``."""
+        """The score of a success: (2 + P + robust) / (2 + 2 P) when clean, in (1/2, 1] (1 when it
+        survived all P = ``perturbations``), :data:`DISTURBING_SCORE` when it moved another object."""
+        if not clean:
+            return DISTURBING_SCORE
         p = self.perturbations
-        return (1.0 + robust + clean * (1.0 + p)) / (2.0 * (1.0 + p))
+        return (2.0 + p + robust) / (2.0 * (1.0 + p))
 
     def detect(self, inp: DetectorInput) -> np.ndarray:
         if inp.probe is None or not inp.privileged:
