@@ -15,8 +15,14 @@ part of the saved state), so a scene that had been rehearsed in would no
 longer be the scene a detector without rehearsals sees. The real client is
 never stepped, written or restored here (tested bit for bit). The mirror is
 not bit-identical to the real scene either (fresh contact caches), so a
-rehearsal predicts an attempt, it does not replay it: the physics oracle ranks
-grasps by how many small perturbations of them also succeed.
+rehearsal predicts an attempt, it does not replay it (the physics oracle can also
+try small perturbations of a grasp it confirms: its ``perturbations``).
+
+Cost (measured on a clutter scene, issue 32): :meth:`Rehearsal.mirror` takes about 0.08 s (once
+per detect call), each :meth:`MirroredScene.try_grasp` restores the saved state (about 6 us) and
+then simulates the attempt until its outcome is known (``decide_only``: about 850 steps of 1/240 s,
+3.5 s simulated), 95 % of its time inside the engine. A rehearsal costs what its physics costs:
+fewer rehearsals (:mod:`sbgrasp.detectors.physics_oracle`) is where time can be saved.
 """
 
 from __future__ import annotations
