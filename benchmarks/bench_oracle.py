@@ -16,6 +16,10 @@ load between them spreads over both. It prints, per scene and in the mean:
 Goal (issue 32): a physics-oracle clutter scene in at most 20 s on one worker, with the same
 oracle outcomes on the dev protocols. Protocols whose ``split`` is "test" are refused.
 
+The trials run in a child process started the way the trial runner starts its workers (one
+BLAS / OpenMP thread, :func:`sbgrasp.core.numerics.child_environment`), so its attempts are
+those of ``sbgrasp trials ... --workers 1`` bit for bit and compare with such runs.
+
 Run: python benchmarks/bench_oracle.py [--protocol benchmarks/protocols/clutter.json] [--scenes 3]
      [--before KEY=JSON ...] [--json OUT]
 Run it on an otherwise idle machine (each figure is one process on one core).
@@ -25,9 +29,25 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
+
+_CHILD = "SBGRASP_BENCH_ORACLE_CHILD"
+
+
+def _rerun_as_trial_process() -> int:
+    """Run this benchmark again in a process with a trial worker's environment; its exit status."""
+    from sbgrasp.core.numerics import child_environment
+    from sbgrasp.trials.backends import _POOLED_THREAD_VARS
+
+    env = {**os.environ, _CHILD: "1"}
+    env.update({k: "1" for k in _POOLED_THREAD_VARS if k not in os.environ})
+    env.update(child_environment())
+    return subprocess.run([sys.executable, os.path.abspath(__file__), *sys.argv[1:]], env=env).returncode
 
 BEFORE = {"perturbations": 2, "antipodal_when_needed": False}  # the oracle before issue 32
 
@@ -97,6 +117,8 @@ def main() -> None:
     protocol = Protocol.load(args.protocol)
     if protocol.split == "test":
         raise SystemExit(f"{args.protocol} is a test protocol: measure on dev protocols only")
+    if os.environ.get(_CHILD) != "1":
+        raise SystemExit(_rerun_as_trial_process())
     variants = {"before": _kwargs(args.before) if args.before is not None else dict(BEFORE),
                 "after": _kwargs(args.after)}
     detectors = {k: load_detector("physics-oracle", **kw) for k, kw in variants.items()}
