@@ -12,10 +12,10 @@ With ``perturbations`` > 0 (0 by default since issue 32; 2 before) a clean
 success is first tried again under small perturbations (a shift along the
 closing axis, a twist about the approach), the search stops only at a clean
 candidate that survives all of them, and clean successes rank by how many they
-survived. In the ideal cell the mirror replays the real attempt (the first
-rehearsal of a candidate runs the arm's plan of the real attempt in the same
-state), so perturbations mostly cost rehearsals: on the dev protocols the two
-perturbations tripled the rehearsals of an easy attempt and changed no success
+survived. In the ideal cell a rehearsal runs the real attempt's own plan (the same
+IK stream) from a copy of its state, so it predicts the real attempt and
+perturbations mostly cost rehearsals: on the dev protocols the two perturbations
+tripled the rehearsals of an easy attempt and changed no success rate
 (docs/guide/detectors.md#the-physics-oracle-and-its-cost). They guard against what
 the mirror does not copy: under a realism profile with execution error (the arm
 goes elsewhere than the grasp, :mod:`sbgrasp.sim.realism`), pass ``perturbations=2``.
