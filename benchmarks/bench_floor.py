@@ -14,7 +14,9 @@ times every engine step and every frame on its own (``World.step_wall_s``,
   excluded, and the simulated seconds per attempt (the attempts' ``sim_time_s``);
 - the time of one step in a resting scene (the arm holding, nothing moving) for reference.
 
-Run: python benchmarks/bench_floor.py [--isolated 20] [--clutter 3] [--json OUT]
+Run: python benchmarks/bench_floor.py [--isolated 20] [--clutter 3] [--legacy] [--json OUT]
+(``--legacy``: the same trials again with the attempt timing and physics before the shorter hold,
+bin release and sleeping, and the ratios of the two.)
 Run it on an otherwise idle machine (each figure is one process on one core).
 """
 
@@ -27,13 +29,19 @@ import time
 from pathlib import Path
 
 
-def _run(kind: str, n: int, detector: str) -> dict:
+def _run(kind: str, n: int, detector: str, legacy: bool = False) -> dict:
+    import dataclasses
+
     from sbgrasp.catalogue import load_catalogue
     from sbgrasp.detectors.registry import load_detector
+    from sbgrasp.sim.attempt import AttemptConfig
     from sbgrasp.trials.episode import make_env, run_trial
     from sbgrasp.trials.protocol import resolve_protocol, trial_list
 
     proto = resolve_protocol(kind)
+    if legacy:  # the attempt timing and physics before the shorter hold, bin release and sleeping
+        proto = dataclasses.replace(proto, attempt={**proto.attempt, **AttemptConfig.LEGACY_TIMING},
+                                    physics={**proto.physics, "sleep_threshold": 0.0})
     specs = trial_list(proto, load_catalogue(), n + 1)
     env = make_env(proto)
     det = load_detector(detector)
@@ -69,7 +77,7 @@ def _run(kind: str, n: int, detector: str) -> dict:
     frame_s = sum(t["render_s"] for t in trials) / max(frames, 1)
     harness = [t["wall_s"] - t["detect_s"] for t in trials]
     floor = [t["step_s"] + t["render_s"] for t in trials]  # each trial's own engine and render time
-    return {"kind": kind, "detector": detector, "trials": trials, "one_step_s": step_s, "one_frame_s": frame_s,
+    return {"kind": kind, "detector": detector, "legacy": legacy, "trials": trials, "one_step_s": step_s, "one_frame_s": frame_s,
             "resting_step_s": resting_step_s, "steps_per_trial": steps / len(trials),
             "frames_per_trial": frames / len(trials),
             "harness_s_per_trial": sum(harness) / len(trials), "floor_s_per_trial": sum(floor) / len(trials),
@@ -81,7 +89,8 @@ def _run(kind: str, n: int, detector: str) -> dict:
 
 def _print(res: dict) -> None:
     kind = res["kind"]
-    print(f"\n{kind}: {len(res['trials'])} trials, detector {res['detector']} (excluded from the times)")
+    print(f"\n{kind}{' (legacy timing)' if res['legacy'] else ''}: {len(res['trials'])} trials, detector "
+          f"{res['detector']} (excluded from the times)")
     print(f"  {'trial':>5} {'att':>3} {'steps':>6} {'frames':>6} {'harness s':>9} {'floor s':>8} {'ratio':>6}  outcomes")
     for t in res["trials"]:
         h = t["wall_s"] - t["detect_s"]
@@ -110,15 +119,19 @@ def main() -> None:
     ap.add_argument("--isolated", type=int, default=20, help="isolated trials timed (after one warm-up)")
     ap.add_argument("--clutter", type=int, default=3, help="clutter scenes timed (after one warm-up)")
     ap.add_argument("--detector", default="antipodal")
+    ap.add_argument("--legacy", action="store_true",
+                    help="also run the same trials with the legacy attempt timing and no sleeping, and print the ratio")
     ap.add_argument("--json", help="write the measurements here")
     args = ap.parse_args()
     out = {}
-    if args.isolated > 0:
-        out["isolated"] = _run("isolated", args.isolated, args.detector)
-        _print(out["isolated"])
-    if args.clutter > 0:
-        out["clutter"] = _run("clutter", args.clutter, args.detector)
-        _print(out["clutter"])
+    for kind, n in (("isolated", args.isolated), ("clutter", args.clutter)):
+        if n <= 0:
+            continue
+        out[kind] = _run(kind, n, args.detector)
+        _print(out[kind])
+        if args.legacy:
+            out[kind + "_legacy"] = _run(kind, n, args.detector, legacy=True)
+            _print(out[kind + "_legacy"])
     print()
     if "isolated" in out:
         print(f"isolated trial, detector excluded: {out['isolated']['harness_s_per_trial']:.3f} s (goal <= 0.35 s)")
@@ -132,6 +145,12 @@ def main() -> None:
               + f"; 8 x the time per attempt: {8 * c['harness_s_per_attempt']:.3f} s (goal <= 6 s)")
     for k, r in out.items():
         print(f"{k}: harness / floor = {r['ratio_to_floor']:.2f} (goal <= 1.3)")
+    for kind in ("isolated", "clutter"):
+        if kind in out and kind + "_legacy" in out:
+            new, old = out[kind], out[kind + "_legacy"]
+            print(f"{kind}: legacy / current wall per attempt = "
+                  f"{old['harness_s_per_attempt'] / new['harness_s_per_attempt']:.2f}, simulated "
+                  f"{old['sim_s_per_attempt'] / new['sim_s_per_attempt']:.2f} (same trials, this run)")
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
 
