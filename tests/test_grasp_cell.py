@@ -10,8 +10,8 @@ import pytest
 
 import sbgrasp
 from sbgrasp.assets.primitives import primitive_catalogue
-from sbgrasp.envs import grasp_cell as grasp_cell_module
-from sbgrasp.envs.grasp_cell import GraspCell
+from sbgrasp.sim import grasp_cell as grasp_cell_module
+from sbgrasp.sim.grasp_cell import GraspCell
 from sbgrasp.envs.grasp_env import IsolatedGraspEnv
 from sbgrasp.sim.attempt import AttemptConfig
 from sbgrasp.sim.cell import CellConfig
@@ -57,7 +57,7 @@ def test_trials_use_no_private_member_of_env_or_cell():
     classes define (whatever the variable is called), nor any ``_x`` of a variable named like an
     env or a cell."""
     private = set()
-    for mod in ("envs/grasp_env.py", "envs/grasp_cell.py", "sim/cell.py"):
+    for mod in ("envs/grasp_env.py", "sim/grasp_cell.py", "sim/cell.py"):
         private |= _private_names(PACKAGE / mod)
     assert {"_last_frame", "_observe", "_last_frame_T", "_state"} <= private
     env_like = {"env", "genv", "cell", "gcell", "grasp_cell", "unwrapped"}

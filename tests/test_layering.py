@@ -15,8 +15,8 @@ Layers, bottom to top; a sub-package may import only what ``ALLOWED`` lists for 
 ``_version``, ``paths``  nothing of sbgrasp
 ``core``                nothing of sbgrasp (the shared value types, numpy only: camera
                         intrinsics with project / deproject, 4x4 transforms, the workspace
-                        box, ``Outcome`` / ``OUTCOMES``, ``SCALE_CLASSES``); every layer
-                        above may import it
+                        box, ``Outcome`` / ``OUTCOMES``, ``PrivilegedObject``,
+                        ``SCALE_CLASSES``); every layer above may import it
 ``cli_support``         nothing of sbgrasp (the command line's exit codes, error classes,
                         argument types and checks, shared by ``cli`` and ``*/commands.py``)
 ``grasp``               nothing (the GraspNet 17-value grasp array)
@@ -24,8 +24,10 @@ Layers, bottom to top; a sub-package may import only what ``ALLOWED`` lists for 
 ``catalogue``           core, paths (object metadata: what ``sim_assets/objects`` and the user
                         library hold; below the simulator, which loads objects through it)
 ``geometry``            grasp (force closure, box-gripper collision; numpy / open3d)
-``sim``                 robot, catalogue, grasp, paths: everything that talks to PyBullet;
-                        it never imports the asset tools, the envs, the detectors or trials
+``sim``                 robot, catalogue, grasp, paths: everything that talks to PyBullet,
+                        the cell core ``GraspCell`` (``sim/grasp_cell.py``) included; it
+                        never imports gymnasium, the asset tools, the envs, the detectors or
+                        trials
 ``nn``                  grasp, _version (torch networks)
 ``detectors``           robot, geometry, grasp, nn, paths, _version (behind ``DetectorInput``:
                         no simulator, no catalogue)
@@ -34,7 +36,8 @@ Layers, bottom to top; a sub-package may import only what ``ALLOWED`` lists for 
                         poses and renders the gallery
 ``data``                assets, catalogue, geometry, grasp, sim, paths, _version
 ``evaluation``          data, detectors, assets, geometry, grasp, sim
-``envs``                sim, detectors, catalogue, assets, robot, grasp, paths
+``envs``                sim, catalogue, grasp (the gymnasium envs, thin clients of the cell
+                        core; ``envs/grasp_cell.py`` re-exports it from ``sim``)
 ``trials``              envs, detectors, sim, catalogue, assets, robot, grasp, paths, _version
 ``training``            data, detectors, nn, envs, sbgrasp (registers the envs), grasp, _version
 ``bench``               trials, evaluation, data, detectors, envs, sim, assets, catalogue,
@@ -90,7 +93,7 @@ ALLOWED: dict[str, set[str]] = {
     "assets": {"catalogue", "sim", "robot", "geometry", "grasp", "paths"} | _CORE | _CLI_SUPPORT,
     "data": {"assets", "catalogue", "geometry", "grasp", "sim", "paths", "_version"} | _CORE | _CLI_SUPPORT,
     "evaluation": {"data", "detectors", "assets", "geometry", "grasp", "sim"} | _CORE | _CLI_SUPPORT,
-    "envs": {"sim", "detectors", "catalogue", "assets", "robot", "grasp", "paths"} | _CORE,
+    "envs": {"sim", "catalogue", "grasp"} | _CORE,
     "trials": {"envs", "detectors", "sim", "catalogue", "assets", "robot", "grasp", "paths", "_version"}
               | _CORE | _CLI_SUPPORT,
     "training": {"data", "detectors", "nn", "envs", "sbgrasp", "grasp", "_version"} | _CORE | _CLI_SUPPORT,
@@ -158,3 +161,30 @@ def test_the_graph_reads_function_level_and_dynamic_imports(sites):
     assert cli_edge is not None, "the CLI's COMMAND_MODULES strings are edges"
     assert any(s.in_function for s in sites) and sum(s.in_function for s in sites) > 100
     assert ("sbgrasp.cli", "sbgrasp._version") in edges, "from sbgrasp import __version__ resolves to _version"
+
+
+#: modules that must load without gymnasium: the trials layer and the trial worker's path up to
+#: running a trial (gymnasium comes in only where ``sbgrasp.trials.episode.make_env`` builds an env),
+#: the cell core and the old homes that re-export it
+NO_GYMNASIUM = ("sbgrasp.trials", "sbgrasp.trials.episode", "sbgrasp.trials.backends", "sbgrasp.trials.runner",
+                "sbgrasp.sim.grasp_cell", "sbgrasp.envs.grasp_cell", "sbgrasp.detectors.base")
+
+
+def test_the_trial_path_and_the_cell_core_do_not_import_gymnasium():
+    """:data:`NO_GYMNASIUM`, imported one after the other in a fresh interpreter, leave gymnasium
+    out (checked after each); the old import paths still give the moved types (``GraspCell``,
+    ``PrivilegedObject``, ``REACHABILITY_IK_SEED``)."""
+    import subprocess
+
+    code = ("import importlib, sys\n"
+            "for name in sys.argv[1:]:\n"
+            "    importlib.import_module(name)\n"
+            "    assert 'gymnasium' not in sys.modules, f'import {name} imports gymnasium'\n"
+            "import sbgrasp.core as c, sbgrasp.detectors.base as b, sbgrasp.envs.grasp_cell as e\n"
+            "import sbgrasp.sim.grasp_cell as s\n"
+            "assert b.PrivilegedObject is c.PrivilegedObject\n"
+            "assert (e.GraspCell, e.GraspPlan, e.AttemptReport) == (s.GraspCell, s.GraspPlan, s.AttemptReport)\n"
+            "import sbgrasp.envs.grasp_env as g\n"
+            "assert g.GraspCell is s.GraspCell and g.REACHABILITY_IK_SEED == s.REACHABILITY_IK_SEED == 0\n")
+    out = subprocess.run([sys.executable, "-c", code, *NO_GYMNASIUM], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr

@@ -10,7 +10,7 @@ import os
 import numpy as np
 import pytest
 
-from sbgrasp.envs.grasp_cell import GraspCell
+from sbgrasp.sim.grasp_cell import GraspCell
 from sbgrasp.grasp import Grasp
 from sbgrasp.robot import diana7
 from sbgrasp.sim import realism as R

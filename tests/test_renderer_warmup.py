@@ -11,7 +11,7 @@ import pytest
 
 SCRIPT = textwrap.dedent("""
     import numpy as np
-    from sbgrasp.envs.grasp_cell import GraspCell
+    from sbgrasp.sim.grasp_cell import GraspCell
 
     cell = GraspCell()
     if cell.cell.camera.renderer != "egl":

@@ -9,6 +9,8 @@
 - :class:`WorkspaceBox` and :data:`DEFAULT_WORKSPACE` (:mod:`sbgrasp.core.workspace`): the box on
   the table where scene objects can be (the cell's);
 - :class:`Outcome` / :data:`OUTCOMES` (:mod:`sbgrasp.core.outcome`): the attempt outcome codes;
+- :class:`PrivilegedObject` (:mod:`sbgrasp.core.privileged`): ground truth about one scene object,
+  which the cell core hands to privileged detectors;
 - :data:`SCALE_CLASSES` (:mod:`sbgrasp.core.scale`): the object scale classes.
 
 Everything here imports only numpy and the standard library, so the simulator, the detectors,
@@ -17,6 +19,7 @@ the dataset readers and the results readers can all use it (``tests/test_layerin
 
 from sbgrasp.core.camera import CameraIntrinsics, d435_1280x720, d435_640x360, depth_to_points_cam, project_points
 from sbgrasp.core.outcome import OUTCOMES, Outcome
+from sbgrasp.core.privileged import PrivilegedObject
 from sbgrasp.core.scale import SCALE_CLASSES
 from sbgrasp.core.transform import invert_transform, transform_points
 from sbgrasp.core.workspace import (DEFAULT_WORKSPACE, WORKSPACE_CENTRE_M, WORKSPACE_HEIGHT_M, WORKSPACE_SIZE_M,
@@ -24,6 +27,6 @@ from sbgrasp.core.workspace import (DEFAULT_WORKSPACE, WORKSPACE_CENTRE_M, WORKS
 
 __all__ = [
     "CameraIntrinsics", "d435_1280x720", "d435_640x360", "depth_to_points_cam", "project_points",
-    "OUTCOMES", "Outcome", "SCALE_CLASSES", "invert_transform", "transform_points",
+    "OUTCOMES", "Outcome", "PrivilegedObject", "SCALE_CLASSES", "invert_transform", "transform_points",
     "DEFAULT_WORKSPACE", "WORKSPACE_CENTRE_M", "WORKSPACE_HEIGHT_M", "WORKSPACE_SIZE_M", "WorkspaceBox",
 ]

@@ -8,24 +8,9 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 
 from sbgrasp.core.camera import CameraIntrinsics
+from sbgrasp.core.privileged import PrivilegedObject  # defined in core (the cell core makes them); re-exported
 from sbgrasp.core.transform import transform_points
 from sbgrasp.core.workspace import DEFAULT_WORKSPACE
-
-
-@dataclass(frozen=True)
-class PrivilegedObject:
-    """Ground truth about one object, given only to privileged detectors (the oracle).
-
-    T_world_obj: 4x4 pose of the object frame; mesh_path: its visual mesh (object frame, metres);
-    mass_kg: its mass (0 where unknown).
-    """
-
-    name: str
-    body_id: int
-    T_world_obj: np.ndarray
-    mesh_path: str
-    scale_class: str = ""
-    mass_kg: float = 0.0
 
 
 @dataclass

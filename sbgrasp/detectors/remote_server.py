@@ -570,7 +570,7 @@ def auth_digest(token: bytes, role: str, challenge: str, nonce: str) -> str:
 
 
 class PrivilegedInfo:
-    """Ground truth about one object (the attributes of ``sbgrasp.detectors.base.PrivilegedObject``)."""
+    """Ground truth about one object (the attributes of ``sbgrasp.core.PrivilegedObject``)."""
 
     def __init__(self, name: str, body_id: int, T_world_obj, mesh_path: str = "", scale_class: str = "",
                  mass_kg: float = 0.0):

@@ -38,9 +38,9 @@ from sbgrasp.catalogue import POOL_SPLITS
 from sbgrasp.envs.limits import DEFAULT_MAX_ATTEMPTS
 from sbgrasp.grasp import (DEPTH, GRASP_ARRAY_LEN, GRASP_HEIGHT_M, HEIGHT, MAX_DEPTH_M, MAX_WIDTH_M, OBJECT_ID, ROT,
                            SCORE, TRANS, WIDTH, Grasp, GraspFormatError, as_real_array)
-from sbgrasp.envs.grasp_cell import GraspCell
 from sbgrasp.sim.camera import Camera, CameraConfig
 from sbgrasp.sim.cell import CellConfig
+from sbgrasp.sim.grasp_cell import REACHABILITY_IK_SEED, GraspCell
 from sbgrasp.sim.scenes import SceneConfig, default_clutter_pool
 
 ObsType = dict[str, np.ndarray]
@@ -51,9 +51,6 @@ MAX_TRANSLATION_M = 2.0           # |t| per axis, in the action frame (the actio
 DIRECTION_NORM_RANGE = (1e-6, 1e6)  # norms accepted for the 11-vector's approach / closing vectors
 ROTATION_TOL = 1e-3               # max |R^T R - I| of a given 3x3 rotation (as validate_grasp_array)
 WIDTH_DEPTH_TOL_M = 1e-6          # float32 stores 0.10 as 0.1000000015
-#: the IK stream of ``is_reachable`` (and of the trial runner's reachability filter): seed 0,
-#: apart from the attempts' own streams (see :mod:`sbgrasp.envs.grasp_cell`)
-REACHABILITY_IK_SEED = 0
 INFO_KEYS = ("outcome", "is_success", "lifted_object", "attempts", "successes", "objects_placed",
              "objects_removed", "objects_remaining", "object_ids", "scene_seed", "fallen", "detail",
              "sim_time_s", "disturbance_m", "max_disturbance_m", "renderer")
@@ -187,7 +184,7 @@ def _config(value, cls, what: str):
 class GraspEnv(gym.Env[ObsType, ActType]):
     """Shared machinery of :class:`IsolatedGraspEnv` and :class:`ClutterGraspEnv` (see their docstrings).
 
-    A thin client of its :class:`~sbgrasp.envs.grasp_cell.GraspCell` (``grasp_cell``), which
+    A thin client of its :class:`~sbgrasp.sim.grasp_cell.GraspCell` (``grasp_cell``), which
     holds the scene and its counters: ``step`` parses the action, plans it once
     (``grasp_cell.plan``), executes that plan (``grasp_cell.execute``) and observes.
     """

@@ -3,7 +3,7 @@
 Used by every backend (in-process, worker processes, Ray), so results are the
 same whatever runs them. Rows are :mod:`sbgrasp.trials.records` records.
 
-The trial drives the env's cell core (:class:`sbgrasp.envs.grasp_cell.GraspCell`,
+The trial drives the env's cell core (:class:`sbgrasp.sim.grasp_cell.GraspCell`,
 ``env.unwrapped.grasp_cell``) through its public surface: observe, plan, execute, the
 ``no_grasp`` bookkeeping and the privileged ground truth; of the env it uses ``reset``, the
 action-frame helpers (``to_world``, ``probe``, ``observation``) and ``episode_end``. Every grasp
@@ -71,7 +71,7 @@ def _plan(genv, row):
 def _choose(genv, grasps: np.ndarray, protocol: Protocol):
     """(row, rank, plan): the grasp to execute, its rank and its plan: the best, or the best
     reachable among the first candidates (see the module docstring for the IK streams)."""
-    from sbgrasp.envs.grasp_env import REACHABILITY_IK_SEED
+    from sbgrasp.sim.grasp_cell import REACHABILITY_IK_SEED
 
     if protocol.select == "top":
         return grasps[0], 0, _plan(genv, grasps[0])
