@@ -354,6 +354,22 @@ def test_outcomes_are_plain_strings_in_their_recorded_order():
     assert {Outcome.COLLISION: 1}["collision"] == 1
 
 
+def test_an_attempt_row_with_an_outcome_member_is_written_as_with_its_string():
+    """The cell reports ``Outcome`` members; ``attempts.jsonl`` lines are what plain strings wrote."""
+    import pickle
+
+    from sbgrasp.trials.records import AttemptRecord
+    from sbgrasp.trials.results import dumps_record
+
+    for o in Outcome:
+        rec = AttemptRecord(trial=0, seed=1, kind="clutter", attempt=2, outcome=o, success=o is Outcome.SUCCESS,
+                            detail="", timings_s={"ik": 0.5})
+        plain = AttemptRecord(**{**rec.to_dict(), "outcome": o.value})
+        assert dumps_record(rec.to_dict()) == dumps_record(plain.to_dict())
+        assert f'"outcome":"{o.value}"' in dumps_record(rec.to_dict())
+        assert pickle.loads(pickle.dumps(rec)).outcome is o  # the workers' rows cross a pipe pickled
+
+
 def test_every_layer_uses_the_one_definition():
     import sbgrasp.catalogue
     import sbgrasp.sim.attempt

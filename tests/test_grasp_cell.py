@@ -10,11 +10,12 @@ import pytest
 
 import sbgrasp
 from sbgrasp.assets.primitives import primitive_catalogue
-from sbgrasp.sim import grasp_cell as grasp_cell_module
-from sbgrasp.sim.grasp_cell import GraspCell
+from sbgrasp.core.outcome import Outcome
 from sbgrasp.envs.grasp_env import IsolatedGraspEnv
-from sbgrasp.sim.attempt import AttemptConfig
+from sbgrasp.sim import grasp_cell as grasp_cell_module
+from sbgrasp.sim.attempt import NO_IK_REASON, AttemptConfig, PathPlan
 from sbgrasp.sim.cell import CellConfig
+from sbgrasp.sim.grasp_cell import GraspCell
 from sbgrasp.trials.records import AttemptRecord, TrialRecord
 from sbgrasp.trials.results import ResultsWriter, load_run
 
@@ -82,9 +83,13 @@ def test_step_solves_ik_once(env, monkeypatch):
     env.reset(seed=3)
     calls = []
     real = grasp_cell_module.plan_grasp
-    monkeypatch.setattr(grasp_cell_module, "plan_grasp", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(grasp_cell_module, "plan_grasp", lambda *a, **k: calls.append(real(*a, **k)) or calls[-1])
     _, _, _, _, info = env.step(_top_down(env))
     assert len(calls) == 1 and info["outcome"] != "unreachable"
+    found = calls[0]  # the typed plan of sbgrasp.sim.attempt
+    assert isinstance(found, PathPlan) and found.reachable and found.reason == ""
+    assert isinstance(found.flipped, bool) and len(found.path) == AttemptConfig().approach_waypoints + 1
+    assert env.last_attempt.outcome is Outcome(info["outcome"])
 
 
 def test_plan_then_execute_is_step(env):
@@ -133,6 +138,7 @@ def test_unreachable_plan_says_why_and_executes_as_unreachable(env):
     assert not env.is_reachable(far)
     report = env.grasp_cell.execute(plan)
     assert report.outcome == "unreachable" and report.result.sim_time_s == 0.0
+    assert report.outcome is Outcome.UNREACHABLE and report.result.detail == plan.reason == NO_IK_REASON
 
 
 def test_a_plan_without_restarts_does_not_depend_on_the_stream(env):

@@ -3,7 +3,8 @@
 Sequence (all simulated, the arm is never teleported): joint-space move to a
 pre-grasp backed off along the approach, straight-line approach, force-controlled
 close, hold, straight lift, hold (optional shake), then a move over the drop bin
-and release. Contacts are monitored throughout. One outcome code per attempt:
+and release. Contacts are monitored throughout. One outcome per attempt, an
+:class:`~sbgrasp.core.outcome.Outcome` (a ``str`` enum: rows and info dicts hold its string):
 
 - ``success``: a (target) object stayed between both pads, lifted and held;
 - ``unreachable``: no joint-limit-respecting IK solution for the pre-grasp,
@@ -14,6 +15,9 @@ and release. Contacts are monitored throughout. One outcome code per attempt:
 - ``wrong_object``: a different object than the requested target was lifted;
 - ``physics_error``: the simulation blew up (non-finite or runaway state).
 (``no_grasp`` — the detector gave nothing — is recorded by the caller.)
+
+:func:`plan_grasp` solves the IK once (a :class:`PathPlan`); :func:`execute_path` runs an attempt
+along such a plan; :func:`execute_grasp` does both.
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ from sbgrasp.robot import diana7
 from sbgrasp.grasp import Grasp
 from sbgrasp.sim import ik
 
-from sbgrasp.core.outcome import OUTCOMES  # noqa: F401  (the one definition; re-exported)
+from sbgrasp.core.outcome import OUTCOMES, Outcome  # noqa: F401  (OUTCOMES: the one definition; re-exported)
 
 
 @dataclass(frozen=True)
@@ -95,12 +99,13 @@ class AttemptConfig:
 
 @dataclass
 class AttemptResult:
-    """Outcome of one attempt. ``lifted_object`` is the pybullet id of the held object (or None);
+    """Outcome of one attempt. ``outcome``: an :class:`~sbgrasp.core.outcome.Outcome` (equal to,
+    and JSON-encoded as, its string); ``lifted_object`` is the pybullet id of the held object (or None);
     ``timings_s`` holds wall-clock seconds per phase; ``sim_time_s`` the simulated seconds;
     ``sim_phases_s`` the simulated seconds per motion phase (:data:`SIM_PHASES`, phases that did
     not run are absent; they sum to ``sim_time_s``)."""
 
-    outcome: str
+    outcome: Outcome
     success: bool
     lifted_object: int | None = None
     touched_objects: list[int] = field(default_factory=list)
@@ -151,10 +156,33 @@ def _flip_about_approach(R: np.ndarray) -> np.ndarray:
     return R @ np.diag([1.0, -1.0, -1.0])
 
 
-def plan_grasp(arm, grasp_world: Grasp, config: AttemptConfig, q_start: np.ndarray, rng: np.random.Generator):
-    """IK for pre-grasp, approach line and grasp; tries both finger assignments.
+@dataclass(frozen=True)
+class PathPlan:
+    """What :func:`plan_grasp` found for one grasp: ``path``, the joint waypoints [q_pre, ...,
+    q_grasp] (each an array of the arm's joint positions, radians) from the pre-grasp along the
+    approach line to the grasp pose, or None when unreachable; ``flipped``: the fingers were
+    swapped (the same parallel-jaw grasp, rotated by pi about the approach) to reach it;
+    ``reason``: why it is unreachable ("" when reachable)."""
 
-    Returns (joint waypoints [q_pre, ..., q_grasp], flipped) or (None, reason).
+    path: list[np.ndarray] | None
+    flipped: bool = False
+    reason: str = ""
+
+    @property
+    def reachable(self) -> bool:
+        return self.path is not None
+
+
+#: why :func:`plan_grasp` found no path
+NO_IK_REASON = "no IK solution for the pre-grasp, approach or grasp pose within the joint limits"
+
+
+def plan_grasp(arm, grasp_world: Grasp, config: AttemptConfig, q_start: np.ndarray,
+               rng: np.random.Generator) -> PathPlan:
+    """IK for pre-grasp, approach line and grasp (``grasp_world``: world frame, metres) from the
+    joint positions ``q_start`` (radians); tries both finger assignments and keeps the one whose
+    pre-grasp the arm reaches soonest. ``rng``: the IK's random restarts (drawn only when the
+    seeded starts fail). A :class:`PathPlan`, with ``path=None`` and the reason when unreachable.
     """
     best = None
     for flipped in (False, True):
@@ -190,8 +218,8 @@ def plan_grasp(arm, grasp_world: Grasp, config: AttemptConfig, q_start: np.ndarr
         if best is None or cost < best[0]:
             best = (cost, path, flipped)
     if best is None:
-        return None, "no IK solution for the pre-grasp, approach or grasp pose within the joint limits"
-    return best[1], best[2]
+        return PathPlan(None, False, NO_IK_REASON)
+    return PathPlan(best[1], best[2])
 
 
 def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target: int | None = None,
@@ -207,16 +235,16 @@ def execute_grasp(cell, grasp_world: Grasp, scene_objects: list[int], *, target:
     cfg = config or AttemptConfig()
     rng = rng if rng is not None else np.random.default_rng(0)
     t0 = time.perf_counter()
-    path, info = plan_grasp(cell.arm, grasp_world, cfg, cell.arm.joint_positions(), rng)
-    return execute_path(cell, grasp_world, path, info, scene_objects, target=target, config=cfg,
+    plan = plan_grasp(cell.arm, grasp_world, cfg, cell.arm.joint_positions(), rng)
+    return execute_path(cell, grasp_world, plan, scene_objects, target=target, config=cfg,
                         decide_only=decide_only, ik_s=time.perf_counter() - t0)
 
 
-def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int], *, target: int | None = None,
+def execute_path(cell, grasp_world: Grasp, plan: PathPlan, scene_objects: list[int], *, target: int | None = None,
                  config: AttemptConfig | None = None, decide_only: bool = False, ik_s: float = 0.0,
                  finish_motion: bool = True) -> AttemptResult:
-    """Run one attempt along a planned path (:func:`plan_grasp`'s ``(path, info)``: joint waypoints
-    and ``flipped``, or ``(None, reason)`` for an unreachable grasp, reported as ``unreachable``).
+    """Run one attempt along a planned path (:func:`plan_grasp`'s :class:`PathPlan`: its joint
+    waypoints and ``flipped``; an unreachable plan is reported as ``unreachable`` with its reason).
     ``ik_s``: the wall-clock seconds the planning took (reported as the "ik" phase). Uses no
     random numbers: the same plan in the same state gives the same attempt.
 
@@ -236,15 +264,15 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
     robot = arm.body_id
     pad_links = set(gripper.pad_links)
 
-    def result(outcome, **kw) -> AttemptResult:
+    def result(outcome: Outcome, **kw) -> AttemptResult:
         timer.mark("other")
         timer.sim_mark("other")  # nothing is left unbooked; the phases above cover every step
-        return AttemptResult(outcome=outcome, success=outcome == "success", timings_s=timer.timings,
+        return AttemptResult(outcome=outcome, success=outcome is Outcome.SUCCESS, timings_s=timer.timings,
                              sim_time_s=world.sim_time_s - sim0, sim_phases_s=timer.sim, **kw)
 
-    if path is None:
-        return result("unreachable", detail=info)
-    flipped = bool(info)
+    if plan.path is None:
+        return result(Outcome.UNREACHABLE, detail=plan.reason)
+    path, flipped = plan.path, bool(plan.flipped)
 
     collision: dict = {}
 
@@ -254,7 +282,8 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
             other = c[2]
             if other == robot:
                 continue
-            collision["with"] = "table" if other == cell.table_id else ("bin" if other == cell.bin_id else f"object {other}")
+            collision["with"] = ("table" if other == cell.table_id
+                                 else ("bin" if other == cell.bin_id else f"object {other}"))
             return True
         return False
 
@@ -285,7 +314,8 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
     if not completed:
         retreat(cell, cfg, timer=timer)
         timer.mark("motion")
-        return result("collision", collided_with=collision.get("with"), detail="hit the scene on the way to the pre-grasp", flipped=flipped)
+        return result(Outcome.COLLISION, collided_with=collision.get("with"),
+                      detail="hit the scene on the way to the pre-grasp", flipped=flipped)
     gripper.open_to(width_open, max_time_s=cfg.open_max_time_s)
     sim("open")
     seg = cfg.approach_time_s / max(1, len(path) - 1)
@@ -299,7 +329,7 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
     if not completed:
         retreat(cell, cfg, back_to=path[0], timer=timer)
         timer.mark("motion")
-        return result("collision", collided_with=collision.get("with"), flipped=flipped,
+        return result(Outcome.COLLISION, collided_with=collision.get("with"), flipped=flipped,
                       detail=f"hit the scene during the approach: {collision.get('with')}")
 
     gripper.close(max_time_s=cfg.close_max_time_s)
@@ -314,7 +344,7 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
         sim("lift")
         release_and_home(cell, cfg, over_bin=False, timer=timer)
         timer.mark("lift")
-        return result("empty", detail=f"jaws closed to {closed_to * 1000:.1f} mm on nothing", flipped=flipped)
+        return result(Outcome.EMPTY, detail=f"jaws closed to {closed_to * 1000:.1f} mm on nothing", flipped=flipped)
     z_before = {b: world.body_pose(b)[0][2] for b in scene_objects}
 
     _lift(cell, cfg, path[-1])
@@ -326,7 +356,8 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
     timer.mark("lift")
 
     if _physics_broken(cell, scene_objects, cfg):
-        return result("physics_error", detail="non-finite or runaway object state", flipped=flipped, touched_objects=touched)
+        return result(Outcome.PHYSICS_ERROR, detail="non-finite or runaway object state", flipped=flipped,
+                      touched_objects=touched)
     held = [b for b in scene_objects
             if gripper.is_gripping(b) and world.body_pose(b)[0][2] > z_before[b] + cfg.lift_check_m
             and not pb.getContactPoints(b, cell.table_id)]
@@ -334,17 +365,18 @@ def execute_path(cell, grasp_world: Grasp, path, info, scene_objects: list[int],
     if lifted is None:
         release_and_home(cell, cfg, over_bin=False, timer=timer)
         timer.mark("motion")
-        return result("slipped", touched_objects=touched, detail="object lost during lift or hold", flipped=flipped)
+        return result(Outcome.SLIPPED, touched_objects=touched, detail="object lost during lift or hold",
+                      flipped=flipped)
     if target is not None and target not in held:
         release_and_home(cell, cfg, over_bin=cfg.drop_in_bin, timer=timer, held=[lifted])
         timer.mark("motion")
-        return result("wrong_object", lifted_object=lifted, touched_objects=touched, flipped=flipped)
+        return result(Outcome.WRONG_OBJECT, lifted_object=lifted, touched_objects=touched, flipped=flipped)
     if target is not None:
         lifted = target
     if finish_motion or len(scene_objects) > 1:
         release_and_home(cell, cfg, over_bin=cfg.drop_in_bin, timer=timer, held=[lifted])
     timer.mark("motion")
-    return result("success", lifted_object=lifted, touched_objects=touched, flipped=flipped)
+    return result(Outcome.SUCCESS, lifted_object=lifted, touched_objects=touched, flipped=flipped)
 
 
 def _no_op(*args, **kwargs) -> None:

@@ -41,9 +41,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from sbgrasp.core.outcome import Outcome
 from sbgrasp.core.privileged import PrivilegedObject
 from sbgrasp.grasp import Grasp
-from sbgrasp.sim.attempt import AttemptResult, execute_path, plan_grasp
+from sbgrasp.sim.attempt import AttemptResult, PathPlan, execute_path, plan_grasp
 from sbgrasp.sim.cell import Cell, CellConfig
 from sbgrasp.sim.realism import execution_offset
 from sbgrasp.sim.scenes import SceneBuilder, SceneConfig
@@ -97,6 +98,11 @@ class GraspPlan:
         return self.path is not None
 
 
+def _path_plan(plan: GraspPlan) -> PathPlan:
+    """The :class:`~sbgrasp.sim.attempt.PathPlan` a plan executes (its waypoints as a list)."""
+    return PathPlan(None if plan.path is None else list(plan.path), plan.flipped, plan.reason)
+
+
 @dataclass
 class AttemptReport:
     """What :meth:`GraspCell.execute` did: the attempt's result (``lifted_object`` is a body id),
@@ -110,7 +116,8 @@ class AttemptReport:
     objects_remaining: list[str]
 
     @property
-    def outcome(self) -> str:
+    def outcome(self) -> Outcome:
+        """The attempt's :class:`~sbgrasp.core.outcome.Outcome` (a ``str`` enum)."""
         return self.result.outcome
 
     @property
@@ -213,15 +220,15 @@ class GraspCell:
         offset = execution_offset(self.config.realism, self.seed, self.attempts)
         executed = None if offset is None else _offset_grasp(grasp_world, offset)
         t0 = time.perf_counter()
-        path, info = plan_grasp(self.cell.arm, grasp_world if executed is None else executed, self.config.attempt,
-                                self.cell.arm.joint_positions(), rng)
+        found = plan_grasp(self.cell.arm, grasp_world if executed is None else executed, self.config.attempt,
+                           self.cell.arm.joint_positions(), rng)
         ik_s = time.perf_counter() - t0
         drawn = rng.bit_generator.state != state0
-        if path is None:
-            return GraspPlan(grasp_world, target, None, False, str(info), ik_seed, drawn, ik_s, self._state,
+        if found.path is None:
+            return GraspPlan(grasp_world, target, None, False, found.reason, ik_seed, drawn, ik_s, self._state,
                              executed)
-        return GraspPlan(grasp_world, target, tuple(np.asarray(q, dtype=np.float64) for q in path), bool(info), "",
-                         ik_seed, drawn, ik_s, self._state, executed)
+        return GraspPlan(grasp_world, target, tuple(np.asarray(q, dtype=np.float64) for q in found.path),
+                         bool(found.flipped), "", ik_seed, drawn, ik_s, self._state, executed)
 
     def execute(self, plan: GraspPlan, *, finish_motion: bool = True) -> AttemptReport:
         """Execute a plan of the current state as it is (an unreachable plan is an ``unreachable``
@@ -236,8 +243,7 @@ class GraspCell:
         cell = self.cell
         before = {o.body_id: (o.name, cell.world.body_pose(o.body_id)[0]) for o in self.scene.objects}
         self._state += 1
-        result = execute_path(cell, plan.grasp_world, None if plan.path is None else list(plan.path),
-                              plan.reason if plan.path is None else plan.flipped, self.scene.body_ids,
+        result = execute_path(cell, plan.grasp_world, _path_plan(plan), self.scene.body_ids,
                               target=plan.target, config=self.config.attempt, ik_s=plan.ik_s,
                               finish_motion=finish_motion)
         self.attempts += 1

@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from sbgrasp.core.outcome import Outcome
 from sbgrasp.detectors.base import DetectorInput
 from sbgrasp.trials.protocol import Protocol, TrialSpec
 from sbgrasp.trials.records import AttemptRecord, TrialRecord
@@ -182,7 +183,8 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
             target = spec.object_name if spec.kind == "isolated" else None
             rec.target_object = target
             rec.scale_class = catalogue.get(target).scale_class if target else None
-            rec.outcome, rec.success, rec.lifted_object, rec.grasp, rec.grasp_width_m = "no_grasp", False, None, None, None
+            rec.outcome, rec.success, rec.lifted_object = Outcome.NO_GRASP, False, None
+            rec.grasp, rec.grasp_width_m = None, None
             rec.grasp_rank = None
             rec.timings_s = {"detect": detect_s, "render": render_s}
             rec.sim_time_s = 0.0
@@ -209,7 +211,7 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
             recorder.begin_attempt(genv, g_world)
         report = cell.execute(plan, finish_motion=recorder is not None)
         terminated, truncated = genv.episode_end()
-        success = report.outcome == "success"
+        success = report.outcome == Outcome.SUCCESS
         consecutive_failures = 0 if success else consecutive_failures + 1
         ends = (terminated or truncated or (protocol.max_consecutive_failures is not None and spec.kind == "clutter"
                                             and consecutive_failures >= protocol.max_consecutive_failures))
@@ -218,14 +220,14 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         if recorder is not None:
             recorder.end_attempt(report.outcome)
         lifted = report.lifted_name
-        if report.outcome == "success" and lifted:
+        if success and lifted:
             target = lifted
         timings = {"detect": detect_s, "render": render_s, "select": select_s}
         timings.update({k: float(v) for k, v in report.result.timings_s.items()})
         disturbance = [[name, round(d, 6)] for name, d in report.disturbance]
         rec.target_object = target
         rec.scale_class = catalogue.get(target).scale_class if target else None
-        rec.outcome, rec.success, rec.lifted_object = report.outcome, report.outcome == "success", lifted
+        rec.outcome, rec.success, rec.lifted_object = report.outcome, success, lifted
         rec.grasp, rec.grasp_frame = [float(x) for x in g_world], "world"
         rec.grasp_width_m, rec.grasp_rank = float(g_world[1]), rank
         if plan.executed_grasp is not None:  # realism: where the arm went instead
