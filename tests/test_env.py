@@ -294,6 +294,25 @@ def test_constructor_refuses_arguments_it_would_ignore_or_misread(catalogue, env
         gym.make(env_id, **kw)
 
 
+def test_each_env_overrides_the_scene_hooks_and_the_base_does_not_branch_on_the_kind():
+    """The isolated / clutter differences are the subclasses' hooks: GraspEnv's own code never
+    compares ``scene_kind``, and the base alone is refused before anything is built."""
+    import ast
+    import inspect
+
+    from sbgrasp.envs import grasp_env as ge
+
+    hooks = ("_check_scene_arguments", "_default_pool", "_accept_pool", "_reset_scene")
+    for cls in (ge.IsolatedGraspEnv, ge.ClutterGraspEnv):
+        assert all(h in vars(cls) for h in hooks), cls
+    tree = ast.parse(inspect.getsource(ge.GraspEnv))
+    kind_tests = [ast.unparse(n) for n in ast.walk(tree) if isinstance(n, ast.Compare)
+                  and any(isinstance(x, ast.Attribute) and x.attr == "scene_kind" for x in ast.walk(n))]
+    assert not kind_tests, kind_tests
+    with pytest.raises(NotImplementedError, match="IsolatedGraspEnv or a ClutterGraspEnv"):
+        ge.GraspEnv()
+
+
 def test_close_is_idempotent_and_later_calls_fail_clearly(catalogue):
     env = gym.make("sbgrasp/IsolatedGrasp-v0", catalogue=catalogue, objects=["block"], render_mode="rgb_array",
                    action_frame="world")

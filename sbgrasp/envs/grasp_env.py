@@ -187,10 +187,16 @@ class GraspEnv(gym.Env[ObsType, ActType]):
     A thin client of its :class:`~sbgrasp.sim.grasp_cell.GraspCell` (``grasp_cell``), which
     holds the scene and its counters: ``step`` parses the action, plans it once
     (``grasp_cell.plan``), executes that plan (``grasp_cell.execute``) and observes.
+
+    What differs between the two envs is in the scene hooks each one overrides:
+    :meth:`_check_scene_arguments` (the constructor arguments it refuses), :meth:`_default_pool`
+    and :meth:`_accept_pool` (its object pool) and :meth:`_reset_scene` (the scene a reset
+    builds); ``scene_kind`` names its scene kind (:class:`~sbgrasp.sim.scenes.SceneConfig`'s
+    ``kind``, the key of its default attempt budget). The base class is not an environment by itself.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
-    scene_kind = "clutter"
+    scene_kind: str = ""                 # "isolated" or "clutter", set by each env
     reset_options: tuple[str, ...] = ()  # the keys ``reset(options=...)`` takes
     budget_is_terminal = False           # True: the last attempt terminates; False: it truncates
     _closed = False
@@ -215,13 +221,7 @@ class GraspEnv(gym.Env[ObsType, ActType]):
     ):
         super().__init__()
         name = type(self).__name__
-        isolated = self.scene_kind == "isolated"
-        if isolated:
-            for arg, value in (("num_objects", num_objects), ("layout", layout)):
-                if value is not None:
-                    raise ValueError(f"{name} places one object: {arg}={value!r} is a ClutterGraspEnv argument")
-        elif pose_index is not None:
-            raise ValueError(f"{name} drops objects in random poses: pose_index is an IsolatedGraspEnv argument")
+        self._check_scene_arguments(num_objects=num_objects, layout=layout, pose_index=pose_index)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         if action_frame not in ("camera", "world"):
@@ -261,18 +261,12 @@ class GraspEnv(gym.Env[ObsType, ActType]):
         self.grasp_cell = GraspCell(self.cell_config, catalogue)
         try:
             cat = self.builder.catalogue
-            if isolated:
-                pool = list(objects or cat.names(scale_class="GSS", split=POOL_SPLITS))
-                self._isolated_pool = sorted(pool)
-            else:
-                pool = list(objects or default_clutter_pool(cat))
+            pool = list(objects or self._default_pool(cat))
             for n in pool:
                 cat.get(n)  # unknown names fail here, with close matches
             if not pool:
                 raise ValueError(f"{name}: the object pool is empty (no objects in the catalogue?)")
-            if not isolated and self.scene_config.num_objects[1] > len(pool):
-                raise ValueError(f"num_objects {self.scene_config.num_objects} needs more objects than the "
-                                 f"pool's {len(pool)}")
+            self._accept_pool(pool)
         except BaseException:
             self.close()
             raise
@@ -358,18 +352,28 @@ class GraspEnv(gym.Env[ObsType, ActType]):
         options = self._check_options(options)  # before anything changes: a refused reset keeps the episode
         super().reset(seed=seed)
         scene_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
-        if self.scene_kind == "isolated":
-            rng = np.random.default_rng([scene_seed, 1])
-            name = options.get("object") or self._isolated_pool[int(rng.integers(len(self._isolated_pool)))]
-            pose_index = options.get("pose_index", self.pose_index)
-            if pose_index is None:
-                pose_index = int(rng.integers(0, 3))
-            self.grasp_cell.reset_isolated(name, pose_index, scene_seed)
-        else:
-            self.grasp_cell.reset_clutter(scene_seed, self.scene_config)
+        self._reset_scene(scene_seed, options)
         self._last_grasp_world = None
         self._episode_over = False
         return self._observe(), self._info(outcome=None)
+
+    # ------------------------------------------------------------------ the scene hooks (each env's own)
+    def _check_scene_arguments(self, *, num_objects, layout, pose_index) -> None:
+        """ValueError for a constructor argument of the other env (this one would ignore or misread it)."""
+        raise NotImplementedError(f"{type(self).__name__}: GraspEnv is the shared base; "
+                                  "make an IsolatedGraspEnv or a ClutterGraspEnv")
+
+    def _default_pool(self, catalogue) -> list[str]:
+        """The object names to draw from when the constructor's ``objects`` is None."""
+        raise NotImplementedError
+
+    def _accept_pool(self, pool: list[str]) -> None:
+        """Take the object pool (known names, not empty), or ValueError where it cannot serve."""
+        raise NotImplementedError
+
+    def _reset_scene(self, scene_seed: int, options: dict) -> None:
+        """Build the scene of ``scene_seed`` in the cell (``options``: the checked reset options)."""
+        raise NotImplementedError
 
     def _check_options(self, options) -> dict:
         """``reset`` options as a dict, or ValueError naming what is wrong."""
@@ -680,6 +684,29 @@ class IsolatedGraspEnv(GraspEnv):
     reset_options = ("object", "pose_index")
     budget_is_terminal = True
 
+    def _check_scene_arguments(self, *, num_objects, layout, pose_index) -> None:
+        for arg, value in (("num_objects", num_objects), ("layout", layout)):
+            if value is not None:
+                raise ValueError(f"{type(self).__name__} places one object: {arg}={value!r} is a ClutterGraspEnv "
+                                 "argument")
+
+    def _default_pool(self, catalogue) -> list[str]:
+        """The catalogue's GSS objects of the pool splits."""
+        return catalogue.names(scale_class="GSS", split=POOL_SPLITS)
+
+    def _accept_pool(self, pool: list[str]) -> None:
+        self._pool = sorted(pool)  # resets draw from it by index
+
+    def _reset_scene(self, scene_seed: int, options: dict) -> None:
+        """The object (``options["object"]``, else drawn) alone in resting pose ``options["pose_index"]``
+        (else the constructor's, else drawn from 0..2); the draws come from ``default_rng([scene_seed, 1])``."""
+        rng = np.random.default_rng([scene_seed, 1])
+        name = options.get("object") or self._pool[int(rng.integers(len(self._pool)))]
+        pose_index = options.get("pose_index", self.pose_index)
+        if pose_index is None:
+            pose_index = int(rng.integers(0, 3))
+        self.grasp_cell.reset_isolated(name, pose_index, scene_seed)
+
 
 class ClutterGraspEnv(GraspEnv):
     """Clear a pile of objects from the table, one grasp per step (``sbgrasp/ClutterGrasp-v0``).
@@ -744,3 +771,22 @@ class ClutterGraspEnv(GraspEnv):
     """
 
     scene_kind = "clutter"
+
+    def _check_scene_arguments(self, *, num_objects, layout, pose_index) -> None:
+        if pose_index is not None:
+            raise ValueError(f"{type(self).__name__} drops objects in random poses: pose_index is an "
+                             "IsolatedGraspEnv argument")
+
+    def _default_pool(self, catalogue) -> list[str]:
+        """The canonical GSS and GDS objects (:func:`~sbgrasp.sim.scenes.default_clutter_pool`)."""
+        return default_clutter_pool(catalogue)
+
+    def _accept_pool(self, pool: list[str]) -> None:
+        """ValueError when the pool has fewer objects than ``num_objects`` may place."""
+        if self.scene_config.num_objects[1] > len(pool):
+            raise ValueError(f"num_objects {self.scene_config.num_objects} needs more objects than the "
+                             f"pool's {len(pool)}")
+
+    def _reset_scene(self, scene_seed: int, options: dict) -> None:
+        """A clutter scene from ``scene_seed`` and the env's scene config (no options)."""
+        self.grasp_cell.reset_clutter(scene_seed, self.scene_config)
