@@ -3,7 +3,7 @@
 Used by every backend (in-process, worker processes, Ray), so results are the
 same whatever runs them. Rows are :mod:`sbgrasp.trials.records` records.
 
-The trial drives the env's cell core (:class:`sbgrasp.envs.grasp_cell.GraspCell`,
+The trial drives the env's cell core (:class:`sbgrasp.sim.grasp_cell.GraspCell`,
 ``env.unwrapped.grasp_cell``) through its public surface: observe, plan, execute, the
 ``no_grasp`` bookkeeping and the privileged ground truth; of the env it uses ``reset``, the
 action-frame helpers (``to_world``, ``probe``, ``observation``) and ``episode_end``. Every grasp
@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 
+from sbgrasp.core.outcome import Outcome
 from sbgrasp.detectors.base import DetectorInput
 from sbgrasp.trials.protocol import Protocol, TrialSpec
 from sbgrasp.trials.records import AttemptRecord, TrialRecord
@@ -71,7 +72,7 @@ def _plan(genv, row):
 def _choose(genv, grasps: np.ndarray, protocol: Protocol):
     """(row, rank, plan): the grasp to execute, its rank and its plan: the best, or the best
     reachable among the first candidates (see the module docstring for the IK streams)."""
-    from sbgrasp.envs.grasp_env import REACHABILITY_IK_SEED
+    from sbgrasp.sim.grasp_cell import REACHABILITY_IK_SEED
 
     if protocol.select == "top":
         return grasps[0], 0, _plan(genv, grasps[0])
@@ -182,7 +183,8 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
             target = spec.object_name if spec.kind == "isolated" else None
             rec.target_object = target
             rec.scale_class = catalogue.get(target).scale_class if target else None
-            rec.outcome, rec.success, rec.lifted_object, rec.grasp, rec.grasp_width_m = "no_grasp", False, None, None, None
+            rec.outcome, rec.success, rec.lifted_object = Outcome.NO_GRASP, False, None
+            rec.grasp, rec.grasp_width_m = None, None
             rec.grasp_rank = None
             rec.timings_s = {"detect": detect_s, "render": render_s}
             rec.sim_time_s = 0.0
@@ -209,7 +211,7 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
             recorder.begin_attempt(genv, g_world)
         report = cell.execute(plan, finish_motion=recorder is not None)
         terminated, truncated = genv.episode_end()
-        success = report.outcome == "success"
+        success = report.outcome == Outcome.SUCCESS
         consecutive_failures = 0 if success else consecutive_failures + 1
         ends = (terminated or truncated or (protocol.max_consecutive_failures is not None and spec.kind == "clutter"
                                             and consecutive_failures >= protocol.max_consecutive_failures))
@@ -218,14 +220,14 @@ def run_trial(env, detector, protocol: Protocol, spec: TrialSpec, *, recorder=No
         if recorder is not None:
             recorder.end_attempt(report.outcome)
         lifted = report.lifted_name
-        if report.outcome == "success" and lifted:
+        if success and lifted:
             target = lifted
         timings = {"detect": detect_s, "render": render_s, "select": select_s}
         timings.update({k: float(v) for k, v in report.result.timings_s.items()})
         disturbance = [[name, round(d, 6)] for name, d in report.disturbance]
         rec.target_object = target
         rec.scale_class = catalogue.get(target).scale_class if target else None
-        rec.outcome, rec.success, rec.lifted_object = report.outcome, report.outcome == "success", lifted
+        rec.outcome, rec.success, rec.lifted_object = report.outcome, success, lifted
         rec.grasp, rec.grasp_frame = [float(x) for x in g_world], "world"
         rec.grasp_width_m, rec.grasp_rank = float(g_world[1]), rank
         if plan.executed_grasp is not None:  # realism: where the arm went instead
