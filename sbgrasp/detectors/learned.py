@@ -97,6 +97,10 @@ THIN_MIN_POINTS = 5         #     cells of >= 5 points average 0 +- 0.3 mm, a 3 
 THIN_NEAR_M = 0.003         # a grasp point this close to a thin part's point is a grasp on the thin part
 THIN_ANGLES = 12            # thin-part grasps: in-plane angles tried over pi
 THIN_ANGLE_TOL_M = 0.002    # ... spans this close to the narrowest count as equal (the candidate's angle wins)
+CENTRE_MAX_SHIFT_M = 0.06   # centre_closing: the closing line moves at most this far across (gripper z, metres) ...
+CENTRE_STEP_M = 0.002       # ... in steps of this size, to the middle of the offsets ...
+CENTRE_TOL_M = 0.003        # ... whose span is within this of the widest (metres) ...
+CENTRE_MIN_POINTS = 4       # ... counting offsets whose jaw band holds at least this many points
 
 _MODEL_CACHE: dict = {}
 
@@ -328,6 +332,90 @@ def thin_part_grasps(grasps: np.ndarray, inp: DetectorInput, fitter, num_angles:
     return g
 
 
+def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_shift_m: float = CENTRE_MAX_SHIFT_M,
+                         step_m: float = CENTRE_STEP_M, tol_m: float = CENTRE_TOL_M,
+                         min_points: int = CENTRE_MIN_POINTS, finger_length_m: float | None = None,
+                         finger_width_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Move each grasp's closing line across the part it closes on, to the part's widest section.
+
+    ``grasps`` (n, 17) and ``points`` (m, 3, the observed cloud: the jaw fit's voxelised CD cloud)
+    share one frame (the camera's; metres); ``tree``: a ``scipy.spatial.cKDTree`` of ``points``
+    (built when None). In each grasp's gripper frame (x approach, y closing axis, z across both)
+    the jaw band at offset ``c`` holds the points with ``depth - finger_length < x < depth``,
+    ``|y| <= MAX_WIDTH_M / 2 + finger_width`` and ``|z - c| < height / 2``; its span is
+    ``max y - min y``. Over the offsets ``c`` in ``[-max_shift_m, max_shift_m]`` (steps of
+    ``step_m``) with at least ``min_points`` points in the band, the offsets whose span is within
+    ``tol_m`` of the widest form a run around the widest one; the grasp point moves by the middle
+    of that run along the gripper z. A round part (a can seen from above: spans
+    ``2 sqrt(r^2 - (c - c0)^2)``) is then closed on across its axis ``c0`` instead of on an
+    off-centre chord, whose contacts face away from the closing axis and squeeze the part out;
+    a part of even width (a box face) only moves towards the middle of its extent within the
+    search. The closing axis, approach, depth, width and score are kept: run the jaw fit
+    (``JawFit.fit(center=True)``) afterwards, which centres the jaws along the closing axis on
+    the new line's points and refits the opening.
+
+    Returns ``(moved grasps (n, 17), shift (n,))``: the offset applied along each grasp's
+    gripper z (metres; 0 where no band held enough points)."""
+    from scipy.spatial import cKDTree
+
+    from sbgrasp.grasp import DEPTH, HEIGHT, MAX_WIDTH_M, ROT, TRANS
+    from sbgrasp.nn.collision import FINGER_LENGTH_M, FINGER_WIDTH_M
+
+    fl = FINGER_LENGTH_M if finger_length_m is None else float(finger_length_m)
+    fw = FINGER_WIDTH_M if finger_width_m is None else float(finger_width_m)
+    g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    shift = np.zeros(len(g))
+    if len(g) == 0 or len(P) == 0:
+        return g, shift
+    if tree is None:
+        tree = cKDTree(P)
+    k = int(np.floor(max_shift_m / step_m + 1e-9))
+    offsets = np.arange(-k, k + 1) * step_m                                     # (K,)
+    R = g[:, ROT].reshape(-1, 3, 3)
+    half_y = MAX_WIDTH_M / 2 + fw
+    for i in range(len(g)):
+        d, hh = g[i, DEPTH], g[i, HEIGHT] / 2
+        centre = g[i, TRANS] + R[i, :, 0] * (d - fl / 2)
+        radius = float(np.sqrt((fl / 2) ** 2 + half_y ** 2 + (max_shift_m + hh) ** 2)) + 1e-6
+        idx = tree.query_ball_point(centre, radius)
+        if len(idx) < min_points:
+            continue
+        q = (P[idx] - g[i, TRANS]) @ R[i]                                      # gripper frame
+        keep = (q[:, 0] > d - fl) & (q[:, 0] < d) & (np.abs(q[:, 1]) <= half_y) & (np.abs(q[:, 2]) < max_shift_m + hh)
+        q = q[keep]
+        if len(q) < min_points:
+            continue
+        band = np.abs(q[None, :, 2] - offsets[:, None]) < hh                    # (K, p)
+        count = band.sum(axis=1)
+        y = q[None, :, 1]
+        span = np.where(band, y, -np.inf).max(axis=1) - np.where(band, y, np.inf).min(axis=1)
+        full = count >= min_points
+        # the part the line closes on: the run of populated offsets around the candidate's own (c = 0)
+        if not full.any():
+            continue
+        c0 = int(np.argmin(np.where(full, np.abs(offsets), np.inf)))
+        a = b = c0
+        while a > 0 and full[a - 1]:
+            a -= 1
+        while b < len(offsets) - 1 and full[b + 1]:
+            b += 1
+        span[:a] = span[b + 1:] = -np.inf
+        span = np.where(full, span, -np.inf)
+        best = int(np.argmax(span))
+        if not np.isfinite(span[best]):
+            continue
+        near = span >= span[best] - tol_m
+        lo = hi = best                                   # the run of near-widest offsets around the widest
+        while lo > 0 and near[lo - 1]:
+            lo -= 1
+        while hi < len(offsets) - 1 and near[hi + 1]:
+            hi += 1
+        shift[i] = 0.5 * (offsets[lo] + offsets[hi])
+    g[:, TRANS] += R[:, :, 2] * shift[:, None]
+    return g, shift
+
+
 class LearnedDetector:
     """A trained grasp model behind the detector protocol (see the module docstring)."""
 
@@ -339,7 +427,8 @@ class LearnedDetector:
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
                  fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
                  fit_clearance_m: float = FIT_CLEARANCE_M, cluster_max_seeds: int | None = None,
-                 cluster_max_votes: int = CLUSTER_MAX_VOTES, thin_parts: bool = True):
+                 cluster_max_votes: int = CLUSTER_MAX_VOTES, thin_parts: bool = True,
+                 centre_closing: bool = False):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -390,6 +479,11 @@ class LearnedDetector:
         if not isinstance(thin_parts, (bool, np.bool_)):
             raise ValueError(f"thin_parts must be true or false, got {thin_parts!r}")
         self.thin_parts = bool(thin_parts)
+        if not isinstance(centre_closing, (bool, np.bool_)):
+            raise ValueError(f"centre_closing must be true or false, got {centre_closing!r}")
+        if centre_closing and fit_width != "center":
+            raise ValueError("centre_closing needs fit_width='center' (the fit refits the moved jaws)")
+        self.centre_closing = bool(centre_closing)
         self.fg_height_m = float(fg_height_m)
         if not 0.0 <= self.fg_height_m <= 0.2:
             raise ValueError(f"fg_height_m must be in [0, 0.2] m, got {fg_height_m!r}")
@@ -422,7 +516,8 @@ class LearnedDetector:
         out = {"variant": self.variant, "strategy": self.strategy, "collision_detection": self.collision_detection,
                "collision_config": asdict(self.collision_config or CollisionConfig()), "min_seeds": self.min_seeds,
                "all_seeds": self.all_seeds, "read": self.decode.get("read"), "crop_margin_m": self.crop_margin_m,
-               "fg_height_m": self.fg_height_m, "thin_parts": self.thin_parts, "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
+               "fg_height_m": self.fg_height_m, "thin_parts": self.thin_parts, "centre_closing": self.centre_closing,
+               "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
                "upright_power": self.upright_power, "seed": self.seed, "weights": weights(self.weights_file)}
         if self.seg_model is not None:
             out["seg_weights"] = weights(self.seg_weights_file)
@@ -515,11 +610,16 @@ class LearnedDetector:
             from sbgrasp.nn.collision import JawFit
 
             fitter = JawFit(cd_cloud)
+        tree = None
+        if self.centre_closing and fitter is not None and len(fitter.points):
+            from scipy.spatial import cKDTree
+
+            tree = cKDTree(fitter.points)
         if self.collision_detection and len(g):
             from sbgrasp.nn.collision import ModelFreeCollisionDetector
 
             detector = ModelFreeCollisionDetector(cd_cloud, self.collision_config)
-        checked = table_ok = cd_ok = checked_thin = 0
+        checked = table_ok = cd_ok = checked_thin = centred = kept_unmoved = 0
         t_fit = 0.0
         for r in range(int(rank.max()) + 1 if len(order) else 0):
             pick = (rank == r) & (chosen[group] < 0)
@@ -532,23 +632,53 @@ class LearnedDetector:
             if on_thin.any():
                 batch[on_thin] = thin_part_grasps(batch[on_thin], inp, fitter, clearance_m=self.fit_clearance_m)
                 checked_thin += int(on_thin.sum())
+            moved = np.zeros(len(rows), dtype=bool)
+            if tree is not None and (~on_thin).any():
+                unmoved = batch.copy()
+                batch[~on_thin], shift = centre_closing_lines(batch[~on_thin], fitter.points, tree)
+                moved[~on_thin] = shift != 0.0
+                centred += int(moved.sum())
             if fitter is not None and self.fit_width:
                 batch = fitter.fit(batch, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
             t_fit += time.perf_counter() - t
-            ok = np.ones(len(rows), dtype=bool)
+            ok, n_table = self._check(batch, inp, on_thin, detector)
+            if detector is not None and moved.any():  # a moved line that fails: the candidate's own line
+                back = moved & ~ok
+                if back.any():
+                    t = time.perf_counter()
+                    retry = fitter.fit(unmoved[back], clearance_m=self.fit_clearance_m, center=True)
+                    t_fit += time.perf_counter() - t
+                    ok_back, _ = self._check(retry, inp, on_thin[back], detector)
+                    idx = np.flatnonzero(back)
+                    batch[idx[ok_back]] = retry[ok_back]
+                    ok[idx[ok_back]] = True
+                    kept_unmoved += int(ok_back.sum())
             if detector is not None:
-                batch, ok = fit_above_table(batch, inp, lift=on_thin)
-                table_ok += int(ok.sum())
-                if ok.any():
-                    collide, empty = detector.detect(batch[ok])
-                    ok[np.flatnonzero(ok)] = ~collide & ~empty
+                table_ok += n_table
                 cd_ok += int(ok.sum())
             checked += len(rows)
             g[rows[ok]] = batch[ok]  # (rows of later rounds are other rows: in place is safe)
             chosen[grp[ok]] = rows[ok]
         if detector is not None:
             counts.update(checked=checked, thin=checked_thin, table_ok=table_ok, cd_ok=cd_ok)
+            if self.centre_closing:
+                counts.update(centred=centred, centred_kept_unmoved=kept_unmoved)
         return g[chosen[chosen >= 0]], t_fit
+
+    @staticmethod
+    def _check(batch: np.ndarray, inp: DetectorInput, on_thin: np.ndarray, detector) -> tuple[np.ndarray, int]:
+        """``(ok (n,) bool, number passing the table test)`` of camera-frame grasps ``batch`` (n, 17):
+        the table test (which may shorten a depth or lift a thin-part grasp: ``batch`` is updated in
+        place) and the model-free CD ``detector``; all pass without one."""
+        if detector is None:
+            return np.ones(len(batch), dtype=bool), len(batch)
+        fitted, ok = fit_above_table(batch, inp, lift=on_thin)
+        batch[:] = fitted
+        n_table = int(ok.sum())
+        if ok.any():
+            collide, empty = detector.detect(batch[ok])
+            ok[np.flatnonzero(ok)] = ~collide & ~empty
+        return ok, n_table
 
 
 def _factory(variant: str, strategy: str):
