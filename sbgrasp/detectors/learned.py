@@ -350,15 +350,17 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
     ``2 sqrt(r^2 - (c - c0)^2)``) is then closed on across its axis ``c0`` instead of on an
     off-centre chord, whose contacts face away from the closing axis and squeeze the part out;
     a part of even width (a box face) only moves towards the middle of its extent within the
-    search. The closing axis, approach, depth, width and score are kept: run the jaw fit
-    (``JawFit.fit(center=True)``) afterwards, which centres the jaws along the closing axis on
-    the new line's points and refits the opening.
+    search. The closing axis, approach, depth and score are kept; the opening of every grasp whose
+    bands were measured becomes ``MAX_WIDTH_M``, so that the jaw fit run afterwards
+    (``JawFit.fit(center=True)``, which sees the points within the opening + a finger) measures
+    the whole chord on the new line, centres the jaws along the closing axis and refits the
+    opening with its clearance (a narrow network opening would cut the chord short).
 
     Returns ``(moved grasps (n, 17), shift (n,))``: the offset applied along each grasp's
-    gripper z (metres; 0 where no band held enough points)."""
+    gripper z (metres; 0 where no band held enough points: such a grasp is unchanged)."""
     from scipy.spatial import cKDTree
 
-    from sbgrasp.grasp import DEPTH, HEIGHT, MAX_WIDTH_M, ROT, TRANS
+    from sbgrasp.grasp import DEPTH, HEIGHT, MAX_WIDTH_M, ROT, TRANS, WIDTH
     from sbgrasp.nn.collision import FINGER_LENGTH_M, FINGER_WIDTH_M
 
     fl = FINGER_LENGTH_M if finger_length_m is None else float(finger_length_m)
@@ -366,6 +368,7 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
     g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     shift = np.zeros(len(g))
+    measured = np.zeros(len(g), dtype=bool)
     if len(g) == 0 or len(P) == 0:
         return g, shift
     if tree is None:
@@ -412,7 +415,9 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
         while hi < len(offsets) - 1 and near[hi + 1]:
             hi += 1
         shift[i] = 0.5 * (offsets[lo] + offsets[hi])
+        measured[i] = True
     g[:, TRANS] += R[:, :, 2] * shift[:, None]
+    g[measured, WIDTH] = MAX_WIDTH_M
     return g, shift
 
 
