@@ -64,7 +64,7 @@ def test_centring_moves_an_off_centre_chord_onto_the_can_axis_and_the_fit_covers
     # and opens for the chord, narrower than the can
     assert _line_offset(without) > 0.015
     assert without[0, WIDTH] < 2 * RADIUS_M + 2 * FIT_CLEARANCE_M - 0.005
-    moved, shift = centre_closing_lines(g, fitter.points)
+    moved, shift, _ = centre_closing_lines(g, fitter.points)
     assert abs(abs(shift[0]) - abs(y_offset_m)) < 0.004
     fitted = fitter.fit(moved, clearance_m=FIT_CLEARANCE_M, center=True)
     assert _line_offset(fitted) < 0.003                       # through the axis, within a few mm
@@ -79,16 +79,16 @@ def test_centring_leaves_a_line_through_the_axis_and_a_box_face_where_they_are()
     from sbgrasp.detectors.learned import centre_closing_lines
 
     # on the axis already: no move
-    _, shift = centre_closing_lines(_top_down_grasp(0.0), _can())
+    _, shift, _ = centre_closing_lines(_top_down_grasp(0.0), _can())
     assert abs(shift[0]) <= 0.002
     # a box wider (along the line's normal) than the search: every offset spans the same, no move
     xs = np.arange(-0.03, 0.03 + 1e-9, 0.002)
     ys = np.arange(-0.15, 0.15 + 1e-9, 0.002)
     X, Y = np.meshgrid(xs, ys, indexing="ij")
     box = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, HEIGHT_M)])
-    _, shift = centre_closing_lines(_top_down_grasp(0.01), box)
+    _, shift, _ = centre_closing_lines(_top_down_grasp(0.01), box)
     assert abs(shift[0]) <= 0.002
     # nothing in reach: unchanged
     g = _top_down_grasp(0.0)
-    moved, shift = centre_closing_lines(g, _can() + np.array([0.5, 0.0, 0.0]))
+    moved, shift, _ = centre_closing_lines(g, _can() + np.array([0.5, 0.0, 0.0]))
     assert shift[0] == 0.0 and np.array_equal(moved, g)

@@ -100,7 +100,8 @@ THIN_ANGLE_TOL_M = 0.002    # ... spans this close to the narrowest count as equ
 CENTRE_MAX_SHIFT_M = 0.06   # centre_closing: the closing line moves at most this far across (gripper z, metres) ...
 CENTRE_STEP_M = 0.002       # ... in steps of this size, to the middle of the offsets ...
 CENTRE_TOL_M = 0.003        # ... whose span is within this of the widest (metres) ...
-CENTRE_MIN_POINTS = 4       # ... counting offsets whose jaw band holds at least this many points
+CENTRE_MIN_POINTS = 4       # ... counting offsets whose jaw band holds at least this many points;
+CENTRE_MIN_CLEARANCE_M = 0.005  # a widest section that leaves less than this per side of the stroke: rejected
 
 _MODEL_CACHE: dict = {}
 
@@ -356,8 +357,9 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
     the whole chord on the new line, centres the jaws along the closing axis and refits the
     opening with its clearance (a narrow network opening would cut the chord short).
 
-    Returns ``(moved grasps (n, 17), shift (n,))``: the offset applied along each grasp's
-    gripper z (metres; 0 where no band held enough points: such a grasp is unchanged)."""
+    Returns ``(moved grasps (n, 17), shift (n,), widest (n,))``: the offset applied along each
+    grasp's gripper z (metres; 0 where no band held enough points: such a grasp is unchanged) and
+    the span of the widest band (metres; NaN where none was measured)."""
     from scipy.spatial import cKDTree
 
     from sbgrasp.grasp import DEPTH, HEIGHT, MAX_WIDTH_M, ROT, TRANS, WIDTH
@@ -369,8 +371,9 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     shift = np.zeros(len(g))
     measured = np.zeros(len(g), dtype=bool)
+    widest = np.full(len(g), np.nan)
     if len(g) == 0 or len(P) == 0:
-        return g, shift
+        return g, shift, widest
     if tree is None:
         tree = cKDTree(P)
     k = int(np.floor(max_shift_m / step_m + 1e-9))
@@ -384,7 +387,7 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
         idx = tree.query_ball_point(centre, radius)
         if len(idx) < min_points:
             continue
-        q = (P[idx] - g[i, TRANS]) @ R[i]                                      # gripper frame
+        q = (P[idx] - g[i, TRANS]) @ R[i]                                     # gripper frame
         keep = (q[:, 0] > d - fl) & (q[:, 0] < d) & (np.abs(q[:, 1]) <= half_y) & (np.abs(q[:, 2]) < max_shift_m + hh)
         q = q[keep]
         if len(q) < min_points:
@@ -415,10 +418,88 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
         while hi < len(offsets) - 1 and near[hi + 1]:
             hi += 1
         shift[i] = 0.5 * (offsets[lo] + offsets[hi])
+        widest[i] = span[best]
         measured[i] = True
     g[:, TRANS] += R[:, :, 2] * shift[:, None]
     g[measured, WIDTH] = MAX_WIDTH_M
-    return g, shift
+    return g, shift, widest
+
+
+def snap_upright(grasps: np.ndarray, inp: DetectorInput, max_tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame grasps (n, 17) whose approach is within ``max_tilt_deg`` (degrees) of straight
+    down (world ``-z``), made straight down: the approach becomes the world's ``-z``, the closing
+    axis the candidate's made horizontal (world frame), about the same grasp point; depth, width
+    and score are kept. The network's most upright views lean 6-8 degrees, so its fingers slant
+    against the vertical wall of an upright part (a can) over their 6 cm, into the side the camera
+    does not see. Returns ``(grasps, snapped (n,) bool)``."""
+    from sbgrasp.grasp import ROT
+
+    g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
+    n = len(g)
+    if n == 0 or max_tilt_deg <= 0:
+        return g, np.zeros(n, dtype=bool)
+    Tr = np.asarray(inp.T_world_cam, dtype=np.float64)[:3, :3]
+    Rw = Tr[None] @ g[:, ROT].reshape(n, 3, 3)
+    y = Rw[:, :, 1].copy()
+    y[:, 2] = 0.0
+    norm = np.linalg.norm(y, axis=1)
+    snap = (-Rw[:, 2, 0] >= np.cos(np.deg2rad(max_tilt_deg))) & (norm > 1e-6)
+    if not snap.any():
+        return g, snap
+    a = np.array([0.0, 0.0, -1.0])
+    ys = y[snap] / norm[snap, None]
+    Rn = np.stack([np.broadcast_to(a, ys.shape), ys, np.cross(a, ys)], axis=2)   # columns x y z
+    g[snap, ROT] = (Tr.T[None] @ Rn).reshape(-1, 9)
+    return g, snap
+
+
+def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m: float | None = None,
+                  finger_length_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Move each grasp's point back along its approach to the top of what its jaws close on.
+
+    ``grasps`` (n, 17) and ``points`` (m, 3) share one frame (the camera's; metres); ``tree``: a
+    ``scipy.spatial.cKDTree`` of ``points`` (built when None). In the gripper frame the points
+    between the jaws (``depth - finger_length < x < depth``, ``|y| <= width / 2``,
+    ``|z| < height / 2``) reach up to ``x_top`` (their least x, the first surface along the
+    approach). Where that lies behind the grasp point (``x_top < 0``: a point on the side of a can
+    below its top, the network's usual grasp point on a part seen from the side) the grasp point
+    moves to ``x_top`` and the depth becomes ``min(depth - x_top, max_depth_m)``: the fingertips
+    stay where they were or rise to ``max_depth_m`` (default ``MAX_DEPTH_M``, the labels'
+    deepest) below the top, and the palm, a finger length behind them, clears the part's top
+    by at least ``finger_length - max_depth_m``. Run it after the jaw fit (it reads the opening).
+
+    Returns ``(grasps (n, 17), rise (n,))``: how far each grasp point moved back (metres, >= 0)."""
+    from scipy.spatial import cKDTree
+
+    from sbgrasp.grasp import DEPTH, HEIGHT, MAX_DEPTH_M, ROT, TRANS, WIDTH
+    from sbgrasp.nn.collision import FINGER_LENGTH_M
+
+    fl = FINGER_LENGTH_M if finger_length_m is None else float(finger_length_m)
+    dmax = MAX_DEPTH_M if max_depth_m is None else float(max_depth_m)
+    g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    rise = np.zeros(len(g))
+    if len(g) == 0 or len(P) == 0:
+        return g, rise
+    if tree is None:
+        tree = cKDTree(P)
+    R = g[:, ROT].reshape(-1, 3, 3)
+    for i in range(len(g)):
+        d, hw, hh = g[i, DEPTH], g[i, WIDTH] / 2, g[i, HEIGHT] / 2
+        centre = g[i, TRANS] + R[i, :, 0] * (d - fl / 2)
+        idx = tree.query_ball_point(centre, float(np.sqrt((fl / 2) ** 2 + hw ** 2 + hh ** 2)) + 1e-6)
+        if not idx:
+            continue
+        q = (P[idx] - g[i, TRANS]) @ R[i]
+        inside = (q[:, 0] > d - fl) & (q[:, 0] < d) & (np.abs(q[:, 1]) <= hw) & (np.abs(q[:, 2]) < hh)
+        if not inside.any():
+            continue
+        x_top = float(q[inside, 0].min())
+        if x_top < 0.0:
+            rise[i] = -x_top
+            g[i, DEPTH] = min(d - x_top, dmax)
+    g[:, TRANS] -= R[:, :, 0] * rise[:, None]
+    return g, rise
 
 
 class LearnedDetector:
@@ -433,7 +514,7 @@ class LearnedDetector:
                  fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
                  fit_clearance_m: float = FIT_CLEARANCE_M, cluster_max_seeds: int | None = None,
                  cluster_max_votes: int = CLUSTER_MAX_VOTES, thin_parts: bool = True,
-                 centre_closing: bool = False):
+                 centre_closing: bool = False, snap_upright_deg: float = 0.0, top_anchor: bool = False):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -489,6 +570,12 @@ class LearnedDetector:
         if centre_closing and fit_width != "center":
             raise ValueError("centre_closing needs fit_width='center' (the fit refits the moved jaws)")
         self.centre_closing = bool(centre_closing)
+        self.snap_upright_deg = float(snap_upright_deg)
+        if not isinstance(top_anchor, (bool, np.bool_)):
+            raise ValueError(f"top_anchor must be true or false, got {top_anchor!r}")
+        self.top_anchor = bool(top_anchor)
+        if not 0.0 <= self.snap_upright_deg <= 30.0:
+            raise ValueError(f"snap_upright_deg must be in [0, 30] degrees, got {snap_upright_deg!r}")
         self.fg_height_m = float(fg_height_m)
         if not 0.0 <= self.fg_height_m <= 0.2:
             raise ValueError(f"fg_height_m must be in [0, 0.2] m, got {fg_height_m!r}")
@@ -522,6 +609,7 @@ class LearnedDetector:
                "collision_config": asdict(self.collision_config or CollisionConfig()), "min_seeds": self.min_seeds,
                "all_seeds": self.all_seeds, "read": self.decode.get("read"), "crop_margin_m": self.crop_margin_m,
                "fg_height_m": self.fg_height_m, "thin_parts": self.thin_parts, "centre_closing": self.centre_closing,
+               "snap_upright_deg": self.snap_upright_deg, "top_anchor": self.top_anchor,
                "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
                "upright_power": self.upright_power, "seed": self.seed, "weights": weights(self.weights_file)}
         if self.seg_model is not None:
@@ -593,7 +681,7 @@ class LearnedDetector:
         checking every candidate and keeping each seed's best would, at a fraction of the fits.
         Fills ``counts`` (``checked``: candidates fitted and tested; ``table_ok`` / ``cd_ok``: of
         those, passing the table test / both). Returns ``(grasps, seconds spent in the fits)``."""
-        from sbgrasp.grasp import SCORE
+        from sbgrasp.grasp import MAX_WIDTH_M, SCORE
 
         g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
         seeds = np.asarray(seeds).reshape(-1)
@@ -616,7 +704,7 @@ class LearnedDetector:
 
             fitter = JawFit(cd_cloud)
         tree = None
-        if self.centre_closing and fitter is not None and len(fitter.points):
+        if (self.centre_closing or self.top_anchor) and fitter is not None and len(fitter.points):
             from scipy.spatial import cKDTree
 
             tree = cKDTree(fitter.points)
@@ -624,7 +712,7 @@ class LearnedDetector:
             from sbgrasp.nn.collision import ModelFreeCollisionDetector
 
             detector = ModelFreeCollisionDetector(cd_cloud, self.collision_config)
-        checked = table_ok = cd_ok = checked_thin = centred = kept_unmoved = 0
+        checked = table_ok = cd_ok = checked_thin = centred = snapped_n = anchored = kept_unmoved = rejected_wide = 0
         t_fit = 0.0
         for r in range(int(rank.max()) + 1 if len(order) else 0):
             pick = (rank == r) & (chosen[group] < 0)
@@ -637,21 +725,35 @@ class LearnedDetector:
             if on_thin.any():
                 batch[on_thin] = thin_part_grasps(batch[on_thin], inp, fitter, clearance_m=self.fit_clearance_m)
                 checked_thin += int(on_thin.sum())
-            moved = np.zeros(len(rows), dtype=bool)
-            if tree is not None and (~on_thin).any():
-                unmoved = batch.copy()
-                batch[~on_thin], shift = centre_closing_lines(batch[~on_thin], fitter.points, tree)
-                moved[~on_thin] = shift != 0.0
-                centred += int(moved.sum())
+            moved = np.zeros(len(rows), dtype=bool)      # snapped upright or centred (steps 0a, 0b)
+            too_wide = np.zeros(len(rows), dtype=bool)   # the part's widest section overfills the stroke
+            unmoved = batch.copy()
+            if self.snap_upright_deg > 0 and (~on_thin).any():
+                batch[~on_thin], snapped = snap_upright(batch[~on_thin], inp, self.snap_upright_deg)
+                moved[~on_thin] = snapped
+                snapped_n += int(snapped.sum())
+            if tree is not None and self.centre_closing and (~on_thin).any():
+                batch[~on_thin], shift, widest = centre_closing_lines(batch[~on_thin], fitter.points, tree)
+                centred += int((shift != 0.0).sum())
+                moved[~on_thin] |= shift != 0.0
+                too_wide[~on_thin] = widest > MAX_WIDTH_M - 2 * CENTRE_MIN_CLEARANCE_M   # (NaN: False)
             if fitter is not None and self.fit_width:
                 batch = fitter.fit(batch, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
+            if tree is not None and self.top_anchor and (~on_thin).any():
+                batch[~on_thin], rise = anchor_to_top(batch[~on_thin], fitter.points, tree)
+                anchored += int((rise > 0).sum())
+                moved[~on_thin] |= rise > 0
             t_fit += time.perf_counter() - t
             ok, n_table = self._check(batch, inp, on_thin, detector)
+            ok &= ~too_wide
+            rejected_wide += int(too_wide.sum())
             if detector is not None and moved.any():  # a moved line that fails: the candidate's own line
-                back = moved & ~ok
+                back = moved & ~ok & ~too_wide
                 if back.any():
                     t = time.perf_counter()
-                    retry = fitter.fit(unmoved[back], clearance_m=self.fit_clearance_m, center=True)
+                    retry = unmoved[back]
+                    if fitter is not None and self.fit_width:
+                        retry = fitter.fit(retry, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
                     t_fit += time.perf_counter() - t
                     ok_back, _ = self._check(retry, inp, on_thin[back], detector)
                     idx = np.flatnonzero(back)
@@ -666,8 +768,9 @@ class LearnedDetector:
             chosen[grp[ok]] = rows[ok]
         if detector is not None:
             counts.update(checked=checked, thin=checked_thin, table_ok=table_ok, cd_ok=cd_ok)
-            if self.centre_closing:
-                counts.update(centred=centred, centred_kept_unmoved=kept_unmoved)
+            if self.centre_closing or self.snap_upright_deg > 0 or self.top_anchor:
+                counts.update(centred=centred, snapped=snapped_n, anchored=anchored, kept_unmoved=kept_unmoved,
+                              too_wide=rejected_wide)
         return g[chosen[chosen >= 0]], t_fit
 
     @staticmethod
