@@ -92,3 +92,58 @@ def test_centring_leaves_a_line_through_the_axis_and_a_box_face_where_they_are()
     g = _top_down_grasp(0.0)
     moved, shift, _ = centre_closing_lines(g, _can() + np.array([0.5, 0.0, 0.0]))
     assert shift[0] == 0.0 and np.array_equal(moved, g)
+
+
+def test_a_can_wider_than_the_stroke_is_reported_for_rejection():
+    from sbgrasp.detectors.learned import CENTRE_MIN_CLEARANCE_M, centre_closing_lines
+    from sbgrasp.grasp import MAX_WIDTH_M
+
+    _, _, widest = centre_closing_lines(_top_down_grasp(0.02), _can())
+    assert abs(widest[0] - 2 * RADIUS_M) < 0.003                     # the diameter, measured on the axis
+    wide = _can() * np.array([1.4, 1.4, 1.0])                          # a 97 mm can
+    _, _, widest = centre_closing_lines(_top_down_grasp(0.02), wide)
+    assert widest[0] > MAX_WIDTH_M - 2 * CENTRE_MIN_CLEARANCE_M       # the detector drops it
+
+
+def _inp():
+    from sbgrasp.detectors.base import DetectorInput
+
+    return DetectorInput(depth_m=np.zeros((2, 2)), intrinsics=np.eye(3), T_world_cam=np.eye(4),
+                         workspace_min_m=(-0.2, -0.2, 0.0), workspace_max_m=(0.2, 0.2, 0.35))
+
+
+def test_snap_upright_makes_a_nearly_vertical_hand_vertical_with_a_level_closing_axis():
+    from sbgrasp.detectors.learned import snap_upright
+    from sbgrasp.grasp import ROT, rotation_from_approach
+
+    g = np.repeat(_top_down_grasp(0.0), 2, axis=0)
+    tilted = np.array([np.sin(np.deg2rad(6.6)), 0.0, -np.cos(np.deg2rad(6.6))])    # the network's most upright view
+    g[0, ROT] = rotation_from_approach(tilted[None], 0.3)[0].reshape(9)
+    g[1, ROT] = rotation_from_approach(np.array([[np.sin(0.5), 0.0, -np.cos(0.5)]]), 0.3)[0].reshape(9)
+    out, snapped = snap_upright(g, _inp(), 10.0)                       # world = camera frame here
+    assert snapped.tolist() == [True, False]
+    R = out[0, ROT].reshape(3, 3)
+    np.testing.assert_allclose(R[:, 0], [0.0, 0.0, -1.0], atol=1e-12)
+    assert abs(R[2, 1]) < 1e-12 and abs(np.linalg.det(R) - 1.0) < 1e-9
+    y0 = g[0, ROT].reshape(3, 3)[:2, 1]
+    assert np.dot(R[:2, 1], y0 / np.linalg.norm(y0)) > 0.999       # the same closing direction, made level
+    np.testing.assert_array_equal(out[1], g[1])                        # 29 degrees off vertical: kept
+    np.testing.assert_array_equal(out[0, 13:16], g[0, 13:16])
+
+
+def test_anchor_to_top_lifts_a_grasp_point_on_the_side_of_a_can_to_its_top():
+    from sbgrasp.detectors.learned import anchor_to_top
+    from sbgrasp.grasp import MAX_DEPTH_M, TRANS, WIDTH
+    from sbgrasp.nn.collision import FINGER_LENGTH_M
+
+    g = _top_down_grasp(0.0, width_m=0.09, depth_m=0.03)
+    g[0, TRANS] = (0.0, 0.0, HEIGHT_M - 0.04)        # a point 4 cm below the top: the palm would land on it
+    out, rise = anchor_to_top(g, _can())
+    assert abs(rise[0] - 0.04) < 0.0021              # back to the top disc (2 mm grid)
+    assert abs(out[0, 15] - HEIGHT_M) < 0.0021
+    assert out[0, 3] == MAX_DEPTH_M                  # fingertips 4 cm below the top (were 1 cm)
+    assert out[0, WIDTH] == g[0, WIDTH]
+    assert FINGER_LENGTH_M - out[0, 3] >= 0.02 - 1e-12  # the palm clears the top by 2 cm
+    # a grasp point already on the top stays
+    out, rise = anchor_to_top(_top_down_grasp(0.0, width_m=0.09), _can())
+    assert rise[0] == 0.0

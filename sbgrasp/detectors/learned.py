@@ -459,9 +459,9 @@ def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m
 
     ``grasps`` (n, 17) and ``points`` (m, 3) share one frame (the camera's; metres); ``tree``: a
     ``scipy.spatial.cKDTree`` of ``points`` (built when None). In the gripper frame the points
-    between the jaws (``depth - finger_length < x < depth``, ``|y| <= width / 2``,
-    ``|z| < height / 2``) reach up to ``x_top`` (their least x, the first surface along the
-    approach). Where that lies behind the grasp point (``x_top < 0``: a point on the side of a can
+    between the jaws and up to a finger length behind them, where the palm would be
+    (``depth - 2 finger_length < x < depth``, ``|y| <= width / 2``, ``|z| < height / 2``), reach
+    up to ``x_top`` (their least x, the first surface along the approach). Where that lies behind the grasp point (``x_top < 0``: a point on the side of a can
     below its top, the network's usual grasp point on a part seen from the side) the grasp point
     moves to ``x_top`` and the depth becomes ``min(depth - x_top, max_depth_m)``: the fingertips
     stay where they were or rise to ``max_depth_m`` (default ``MAX_DEPTH_M``, the labels'
@@ -486,12 +486,12 @@ def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m
     R = g[:, ROT].reshape(-1, 3, 3)
     for i in range(len(g)):
         d, hw, hh = g[i, DEPTH], g[i, WIDTH] / 2, g[i, HEIGHT] / 2
-        centre = g[i, TRANS] + R[i, :, 0] * (d - fl / 2)
-        idx = tree.query_ball_point(centre, float(np.sqrt((fl / 2) ** 2 + hw ** 2 + hh ** 2)) + 1e-6)
+        centre = g[i, TRANS] + R[i, :, 0] * (d - fl)
+        idx = tree.query_ball_point(centre, float(np.sqrt(fl ** 2 + hw ** 2 + hh ** 2)) + 1e-6)
         if not idx:
             continue
         q = (P[idx] - g[i, TRANS]) @ R[i]
-        inside = (q[:, 0] > d - fl) & (q[:, 0] < d) & (np.abs(q[:, 1]) <= hw) & (np.abs(q[:, 2]) < hh)
+        inside = (q[:, 0] > d - 2 * fl) & (q[:, 0] < d) & (np.abs(q[:, 1]) <= hw) & (np.abs(q[:, 2]) < hh)
         if not inside.any():
             continue
         x_top = float(q[inside, 0].min())
