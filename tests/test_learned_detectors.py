@@ -462,6 +462,32 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
     assert ev.fit_width is False and ev.upright_power == 0.0 and ev.all_seeds and ev.thin_parts is False
 
 
+def test_can_steps_are_options_recorded_in_the_settings_and_counted(observation, tiny_weights):
+    """centre_closing / snap_upright_deg / top_anchor: off by default, validated, recorded, and
+    when on they move candidates (counted in last_counts) and still return valid grasps."""
+    s = _detector("baseline", tiny_weights).inner.settings()
+    assert s["centre_closing"] is False and s["snap_upright_deg"] == 0.0 and s["top_anchor"] is False
+    with pytest.raises(ValueError, match="centre_closing"):
+        _detector("baseline", tiny_weights, centre_closing="yes")
+    with pytest.raises(ValueError, match="centre_closing needs"):
+        _detector("baseline", tiny_weights, centre_closing=True, fit_width=True)
+    with pytest.raises(ValueError, match="snap_upright_deg"):
+        _detector("baseline", tiny_weights, snap_upright_deg=45.0)
+    with pytest.raises(ValueError, match="top_anchor"):
+        _detector("baseline", tiny_weights, top_anchor="high")
+    inp = _inp(observation)
+    det = _detector("baseline", tiny_weights, centre_closing=True, snap_upright_deg=10.0, top_anchor=True).inner
+    g = det.detect(inp)
+    _check(g)
+    c = det.last_counts
+    assert c["centred"] > 0 and c["anchored"] > 0 and c["snapped"] >= 0 and c["too_wide"] >= 0
+    assert c["kept_unmoved"] <= c["checked"]
+    s = det.settings()
+    assert s["centre_closing"] is True and s["snap_upright_deg"] == 10.0 and s["top_anchor"] is True
+    plain = _detector("baseline", tiny_weights).inner.detect(inp)
+    assert not np.array_equal(plain, g)
+
+
 def test_obs_cluster_caps_reach_the_mean_shift_and_are_recorded(observation, tiny_weights, monkeypatch):
     import sbgrasp.nn.segnet as segnet
     from sbgrasp.detectors.learned import CLUSTER_MAX_SEEDS, CLUSTER_MAX_VOTES

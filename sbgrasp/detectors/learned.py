@@ -12,7 +12,8 @@ table test and the model-free CD; False switches both off), ``weights`` / ``seg_
 (paths; default the shipped ``sbgrasp/weights/{variant}_cpu.pt`` and ``seg_cpu.pt``),
 ``threads`` (torch threads; default: leave torch's setting), ``seed`` (point sampling),
 ``read`` (``"grid"`` / ``"angle_head"``: how (angle, depth) are read, default from the
-checkpoint's training losses, see :func:`sbgrasp.nn.decode.decode_options`), ``min_seeds`` (keep at least this many seeds, the most probably graspable, when fewer pass
+checkpoint's training losses, see :func:`sbgrasp.nn.decode.decode_options`), ``min_seeds`` (keep
+at least this many seeds, the most probably graspable, when fewer pass
 the graspable threshold; default 32), ``all_seeds`` (one grasp per seed, every seed: what
 the AP evaluation uses, ``sbgrasp.evaluation.predict``), ``crop_margin_m`` (the margin of the
 network-input crop around the foreground, metres; default 0.02 as in training), ``fg_height_m``
@@ -25,8 +26,23 @@ fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.0
 ``collision_config`` (a :class:`sbgrasp.nn.collision.CollisionConfig` or a dict of its fields),
 ``cluster_max_seeds`` / ``cluster_max_votes`` (OBS: the mean shift's seed and vote caps; default
 ``CLUSTER_MAX_SEEDS`` = 256, or the seg net's ``ms_max_seeds`` if lower, / ``CLUSTER_MAX_VOTES`` = 2048),
-``thin_parts`` (default True: parts lower than the table noise lets single points show, below).
+``thin_parts`` (default True: parts lower than the table noise lets single points show, below),
+``centre_closing`` / ``snap_upright_deg`` / ``top_anchor`` (the can steps, below; default off).
 ``settings()`` returns them all, as the trial runner records them.
+
+**Can steps** (issue 28: on ``isolated_cans`` the networks' grasps closed on off-centre chords,
+leaned 6.6 degrees, and sat on the visible side wall below a can's top, so the palm or a finger
+landed on it). Each acts on the candidates not on a thin part, before the table test and the CD;
+a candidate a step moved that then fails them is tried once more as it was:
+
+- ``snap_upright_deg`` (degrees, 0 = off): a hand within that angle of straight down is made
+  straight down with a level closing axis (:func:`snap_upright`);
+- ``centre_closing``: the closing line moves across the part (gripper z) to the part's widest
+  section and the opening is set to the full stroke, so that the jaw fit measures the whole chord
+  there (:func:`centre_closing_lines`); a grasp whose widest section leaves less than
+  ``CENTRE_MIN_CLEARANCE_M`` per side of the stroke is dropped (needs ``fit_width="center"``);
+- ``top_anchor``: after the jaw fit the grasp point moves back along the approach to the top of
+  what is between the jaws, the fingertips at most ``MAX_DEPTH_M`` below it (:func:`anchor_to_top`).
 
 **Thin parts** (``thin_parts``; a 3 mm key lying flat): the d435 noise on the table is 1.3 mm,
 so most of the key's top lies inside the table band and below the foreground height; the key
@@ -49,8 +65,10 @@ Grasps: per kept seed (top view = argmax of view score x ``upright ** upright_po
 candidate per depth bin (``nn.decode``); then
 
 -. **thin parts**: a candidate on a thin part comes from straight above, across the part (above);
+-. the **can steps** (above): upright snap, then the closing line centred (off by default);
 0. the **jaw fit** (``fit_width``): opening = span of the points in the jaws' reach + 2 x
-   ``fit_clearance_m``, grasp point moved to the middle of the span (``"center"``);
+   ``fit_clearance_m``, grasp point moved to the middle of the span (``"center"``); then, with
+   ``top_anchor``, the grasp point moved back to the top of what the jaws close on;
 1. the **table test**: a candidate whose fingers or palm (the box gripper of the labels,
    opened to the grasp's width) reach below the table plane ``z = workspace_min_m[2]``
    (world frame; the box test of the labels' scene collisions) gets a shorter depth, so that
@@ -454,19 +472,23 @@ def snap_upright(grasps: np.ndarray, inp: DetectorInput, max_tilt_deg: float) ->
 
 
 def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m: float | None = None,
-                  finger_length_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                  finger_length_m: float | None = None, deep: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """Move each grasp's point back along its approach to the top of what its jaws close on.
 
     ``grasps`` (n, 17) and ``points`` (m, 3) share one frame (the camera's; metres); ``tree``: a
     ``scipy.spatial.cKDTree`` of ``points`` (built when None). In the gripper frame the points
     between the jaws and up to a finger length behind them, where the palm would be
     (``depth - 2 finger_length < x < depth``, ``|y| <= width / 2``, ``|z| < height / 2``), reach
-    up to ``x_top`` (their least x, the first surface along the approach). Where that lies behind the grasp point (``x_top < 0``: a point on the side of a can
-    below its top, the network's usual grasp point on a part seen from the side) the grasp point
-    moves to ``x_top`` and the depth becomes ``min(depth - x_top, max_depth_m)``: the fingertips
+    up to ``x_top`` (their least x, the first surface along the approach). Where that lies behind
+    the grasp point (``x_top < 0``: a point on the side of a can below its top, the network's
+    usual grasp point on a part seen from the side) the grasp point moves to ``x_top`` and the
+    depth becomes ``min(depth - x_top, max_depth_m)``: the fingertips
     stay where they were or rise to ``max_depth_m`` (default ``MAX_DEPTH_M``, the labels'
     deepest) below the top, and the palm, a finger length behind them, clears the part's top
-    by at least ``finger_length - max_depth_m``. Run it after the jaw fit (it reads the opening).
+    by at least ``finger_length - max_depth_m``. With ``deep`` every grasp with a point between
+    the jaws reaches ``max_depth_m`` below ``x_top`` (depth ``max(x_top, 0) + max_depth_m``, the
+    antipodal sampler's deepest: jaws that close only on the upper part of a lying can squeeze it
+    out upwards). Run it after the jaw fit (it reads the opening).
 
     Returns ``(grasps (n, 17), rise (n,))``: how far each grasp point moved back (metres, >= 0)."""
     from scipy.spatial import cKDTree
@@ -497,7 +519,9 @@ def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m
         x_top = float(q[inside, 0].min())
         if x_top < 0.0:
             rise[i] = -x_top
-            g[i, DEPTH] = min(d - x_top, dmax)
+            g[i, DEPTH] = dmax if deep else min(d - x_top, dmax)
+        elif deep:
+            g[i, DEPTH] = x_top + dmax
     g[:, TRANS] -= R[:, :, 0] * rise[:, None]
     return g, rise
 
@@ -571,9 +595,9 @@ class LearnedDetector:
             raise ValueError("centre_closing needs fit_width='center' (the fit refits the moved jaws)")
         self.centre_closing = bool(centre_closing)
         self.snap_upright_deg = float(snap_upright_deg)
-        if not isinstance(top_anchor, (bool, np.bool_)):
-            raise ValueError(f"top_anchor must be true or false, got {top_anchor!r}")
-        self.top_anchor = bool(top_anchor)
+        if top_anchor not in (False, True, "deep"):
+            raise ValueError(f"top_anchor must be false, true or 'deep', got {top_anchor!r}")
+        self.top_anchor = top_anchor if top_anchor == "deep" else bool(top_anchor)
         if not 0.0 <= self.snap_upright_deg <= 30.0:
             raise ValueError(f"snap_upright_deg must be in [0, 30] degrees, got {snap_upright_deg!r}")
         self.fg_height_m = float(fg_height_m)
@@ -681,7 +705,7 @@ class LearnedDetector:
         checking every candidate and keeping each seed's best would, at a fraction of the fits.
         Fills ``counts`` (``checked``: candidates fitted and tested; ``table_ok`` / ``cd_ok``: of
         those, passing the table test / both). Returns ``(grasps, seconds spent in the fits)``."""
-        from sbgrasp.grasp import MAX_WIDTH_M, SCORE
+        from sbgrasp.grasp import DEPTH, MAX_WIDTH_M, SCORE
 
         g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
         seeds = np.asarray(seeds).reshape(-1)
@@ -740,9 +764,11 @@ class LearnedDetector:
             if fitter is not None and self.fit_width:
                 batch = fitter.fit(batch, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
             if tree is not None and self.top_anchor and (~on_thin).any():
-                batch[~on_thin], rise = anchor_to_top(batch[~on_thin], fitter.points, tree)
-                anchored += int((rise > 0).sum())
-                moved[~on_thin] |= rise > 0
+                before = batch[~on_thin]
+                batch[~on_thin], rise = anchor_to_top(before, fitter.points, tree, deep=self.top_anchor == "deep")
+                changed = (rise > 0) | (batch[~on_thin][:, DEPTH] != before[:, DEPTH])
+                anchored += int(changed.sum())
+                moved[~on_thin] |= changed
             t_fit += time.perf_counter() - t
             ok, n_table = self._check(batch, inp, on_thin, detector)
             ok &= ~too_wide
