@@ -64,9 +64,8 @@ def test_centring_moves_an_off_centre_chord_onto_the_can_axis_and_the_fit_covers
     # and opens for the chord, narrower than the can
     assert _line_offset(without) > 0.015
     assert without[0, WIDTH] < 2 * RADIUS_M + 2 * FIT_CLEARANCE_M - 0.005
-    moved, shift, _ = centre_closing_lines(g, fitter.points)
+    fitted, shift, _ = centre_closing_lines(g, fitter.points, clearance_m=FIT_CLEARANCE_M)
     assert abs(abs(shift[0]) - abs(y_offset_m)) < 0.004
-    fitted = fitter.fit(moved, clearance_m=FIT_CLEARANCE_M, center=True)
     assert _line_offset(fitted) < 0.003                       # through the axis, within a few mm
     width = fitted[0, WIDTH]
     assert 2 * RADIUS_M + 2 * FIT_CLEARANCE_M - 0.004 <= width <= 2 * RADIUS_M + 2 * FIT_CLEARANCE_M + 0.004
@@ -147,3 +146,19 @@ def test_anchor_to_top_lifts_a_grasp_point_on_the_side_of_a_can_to_its_top():
     # a grasp point already on the top stays
     out, rise = anchor_to_top(_top_down_grasp(0.0, width_m=0.09), _can())
     assert rise[0] == 0.0
+
+
+def test_a_stray_point_beyond_a_gap_neither_widens_the_opening_nor_moves_it():
+    """A 16 mm dice and one table-noise point 4 cm along the closing line: the jaws stay on the dice."""
+    from sbgrasp.detectors.learned import FIT_CLEARANCE_M, centre_closing_lines
+    from sbgrasp.grasp import TRANS, WIDTH
+
+    xs = np.arange(-0.008, 0.008 + 1e-9, 0.002)
+    X, Y = np.meshgrid(xs, xs, indexing="ij")
+    dice = np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, 0.016)])
+    stray = np.array([[0.04, 0.0, 0.005]])
+    g = _top_down_grasp(0.0, width_m=0.03, depth_m=0.012)
+    g[0, TRANS] = (0.0, 0.0, 0.016)
+    out, _, _ = centre_closing_lines(g, np.concatenate([dice, stray]), clearance_m=FIT_CLEARANCE_M)
+    assert abs(out[0, WIDTH] - (0.016 + 2 * FIT_CLEARANCE_M)) < 0.0025
+    assert np.abs(out[0, 13:16] - g[0, 13:16]).max() < 0.002

@@ -120,6 +120,7 @@ CENTRE_STEP_M = 0.002       # ... in steps of this size, to the middle of the of
 CENTRE_TOL_M = 0.003        # ... whose span is within this of the widest (metres) ...
 CENTRE_MIN_POINTS = 4       # ... counting offsets whose jaw band holds at least this many points;
 CENTRE_MIN_CLEARANCE_M = 0.005  # a widest section that leaves less than this per side of the stroke: rejected
+CENTRE_GAP_M = 0.008        # a gap this wide across the closing line ends the part (the sampler's gap_m)
 
 _MODEL_CACHE: dict = {}
 
@@ -351,33 +352,62 @@ def thin_part_grasps(grasps: np.ndarray, inp: DetectorInput, fitter, num_angles:
     return g
 
 
+def _band_segments(y: np.ndarray, band: np.ndarray, gap_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per band (rows of ``band``, (K, p) bool over the points' closing-axis coordinates ``y`` (p,),
+    metres), the contiguous run of its points around ``y = 0`` that no gap wider than ``gap_m``
+    splits (the antipodal sampler's slab): ``(y_lo, y_hi, count)``, each (K,); an empty band has
+    ``count`` 0 and ``y_lo = y_hi = 0``. A stray point (table noise past the fingertips, a
+    neighbour) beyond a gap neither widens the opening nor moves its middle."""
+    ys = np.sort(np.where(band, y[None, :], np.inf), axis=1)
+    n = band.sum(axis=1)
+    with np.errstate(invalid="ignore"):  # inf - inf past the last point
+        gap = np.diff(ys, axis=1) > gap_m
+    seg = np.concatenate([np.zeros((len(ys), 1), dtype=np.int64), np.cumsum(gap, axis=1)], axis=1)
+    # the run of the first point at or beyond y = 0, or of the last one if all lie below
+    k0 = np.minimum((ys < 0.0).sum(axis=1), np.maximum(n - 1, 0))
+    if ys.shape[1] > 1:   # ... or of the last one below 0 when that one is nearer
+        below = np.maximum(k0 - 1, 0)
+        rows = np.arange(len(ys))
+        nearer = (k0 > 0) & (np.abs(ys[rows, below]) < np.abs(ys[rows, k0]))
+        k0 = np.where(nearer, below, k0)
+    seg0 = seg[np.arange(len(ys)), k0]
+    member = (seg == seg0[:, None]) & np.isfinite(ys)
+    count = member.sum(axis=1)
+    has = count > 0
+    y_lo = np.where(has, np.where(member, ys, np.inf).min(axis=1), 0.0)
+    y_hi = np.where(has, np.where(member, ys, -np.inf).max(axis=1), 0.0)
+    return y_lo, y_hi, count
+
+
 def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_shift_m: float = CENTRE_MAX_SHIFT_M,
                          step_m: float = CENTRE_STEP_M, tol_m: float = CENTRE_TOL_M,
                          min_points: int = CENTRE_MIN_POINTS, finger_length_m: float | None = None,
-                         finger_width_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+                         finger_width_m: float | None = None, clearance_m: float | None = None,
+                         gap_m: float = CENTRE_GAP_M) -> tuple[np.ndarray, np.ndarray]:
     """Move each grasp's closing line across the part it closes on, to the part's widest section.
 
     ``grasps`` (n, 17) and ``points`` (m, 3, the observed cloud: the jaw fit's voxelised CD cloud)
     share one frame (the camera's; metres); ``tree``: a ``scipy.spatial.cKDTree`` of ``points``
     (built when None). In each grasp's gripper frame (x approach, y closing axis, z across both)
     the jaw band at offset ``c`` holds the points with ``depth - finger_length < x < depth``,
-    ``|y| <= MAX_WIDTH_M / 2 + finger_width`` and ``|z - c| < height / 2``; its span is
-    ``max y - min y``. Over the offsets ``c`` in ``[-max_shift_m, max_shift_m]`` (steps of
+    ``|y| <= MAX_WIDTH_M / 2 + finger_width`` and ``|z - c| < height / 2``; its span is that of
+    its run of points around ``y = 0`` that no gap wider than ``gap_m`` splits
+    (:func:`_band_segments`). Over the offsets ``c`` in ``[-max_shift_m, max_shift_m]`` (steps of
     ``step_m``) with at least ``min_points`` points in the band, the offsets whose span is within
     ``tol_m`` of the widest form a run around the widest one; the grasp point moves by the middle
     of that run along the gripper z. A round part (a can seen from above: spans
     ``2 sqrt(r^2 - (c - c0)^2)``) is then closed on across its axis ``c0`` instead of on an
     off-centre chord, whose contacts face away from the closing axis and squeeze the part out;
     a part of even width (a box face) only moves towards the middle of its extent within the
-    search. The closing axis, approach, depth and score are kept; the opening of every grasp whose
-    bands were measured becomes ``MAX_WIDTH_M``, so that the jaw fit run afterwards
-    (``JawFit.fit(center=True)``, which sees the points within the opening + a finger) measures
-    the whole chord on the new line, centres the jaws along the closing axis and refits the
-    opening with its clearance (a narrow network opening would cut the chord short).
+    search. On the new line the jaws are centred along the closing axis on the band's run and
+    opened to its span + 2 ``clearance_m`` (default ``FIT_CLEARANCE_M``; capped at
+    ``MAX_WIDTH_M``): the jaw fit, measured over the whole stroke (the network's opening would cut
+    a chord short), without a stray point beyond a gap. The closing axis, approach, depth and
+    score are kept; run the table test and the CD afterwards, not the jaw fit.
 
     Returns ``(moved grasps (n, 17), shift (n,), widest (n,))``: the offset applied along each
-    grasp's gripper z (metres; 0 where no band held enough points: such a grasp is unchanged) and
-    the span of the widest band (metres; NaN where none was measured)."""
+    grasp's gripper z (metres) and the span of the widest band (metres; NaN where no band held
+    enough points: such a grasp is unchanged, and the jaw fit should fit it)."""
     from scipy.spatial import cKDTree
 
     from sbgrasp.grasp import DEPTH, HEIGHT, MAX_WIDTH_M, ROT, TRANS, WIDTH
@@ -387,8 +417,10 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
     fw = FINGER_WIDTH_M if finger_width_m is None else float(finger_width_m)
     g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
     P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    clearance = FIT_CLEARANCE_M if clearance_m is None else float(clearance_m)
     shift = np.zeros(len(g))
-    measured = np.zeros(len(g), dtype=bool)
+    along = np.zeros(len(g))
+    width = np.zeros(len(g))
     widest = np.full(len(g), np.nan)
     if len(g) == 0 or len(P) == 0:
         return g, shift, widest
@@ -411,9 +443,8 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
         if len(q) < min_points:
             continue
         band = np.abs(q[None, :, 2] - offsets[:, None]) < hh                    # (K, p)
-        count = band.sum(axis=1)
-        y = q[None, :, 1]
-        span = np.where(band, y, -np.inf).max(axis=1) - np.where(band, y, np.inf).min(axis=1)
+        y_lo, y_hi, count = _band_segments(q[:, 1], band, gap_m)
+        span = y_hi - y_lo
         full = count >= min_points
         # the part the line closes on: the run of populated offsets around the candidate's own (c = 0)
         if not full.any():
@@ -435,11 +466,14 @@ def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_
             lo -= 1
         while hi < len(offsets) - 1 and near[hi + 1]:
             hi += 1
-        shift[i] = 0.5 * (offsets[lo] + offsets[hi])
+        m = (lo + hi) // 2                               # the middle of the run (a half step: the lower)
+        shift[i] = offsets[m]
+        along[i] = 0.5 * (y_lo[m] + y_hi[m])
+        width[i] = min(MAX_WIDTH_M, span[m] + 2.0 * clearance)
         widest[i] = span[best]
-        measured[i] = True
-    g[:, TRANS] += R[:, :, 2] * shift[:, None]
-    g[measured, WIDTH] = MAX_WIDTH_M
+    g[:, TRANS] += R[:, :, 2] * shift[:, None] + R[:, :, 1] * along[:, None]
+    measured = np.isfinite(widest)
+    g[measured, WIDTH] = width[measured]
     return g, shift, widest
 
 
@@ -751,18 +785,22 @@ class LearnedDetector:
                 checked_thin += int(on_thin.sum())
             moved = np.zeros(len(rows), dtype=bool)      # snapped upright or centred (steps 0a, 0b)
             too_wide = np.zeros(len(rows), dtype=bool)   # the part's widest section overfills the stroke
+            fitted = np.zeros(len(rows), dtype=bool)     # the centring fitted the jaws already
             unmoved = batch.copy()
             if self.snap_upright_deg > 0 and (~on_thin).any():
                 batch[~on_thin], snapped = snap_upright(batch[~on_thin], inp, self.snap_upright_deg)
                 moved[~on_thin] = snapped
                 snapped_n += int(snapped.sum())
             if tree is not None and self.centre_closing and (~on_thin).any():
-                batch[~on_thin], shift, widest = centre_closing_lines(batch[~on_thin], fitter.points, tree)
+                batch[~on_thin], shift, widest = centre_closing_lines(batch[~on_thin], fitter.points, tree,
+                                                                      clearance_m=self.fit_clearance_m)
+                fitted[~on_thin] = np.isfinite(widest)
                 centred += int((shift != 0.0).sum())
                 moved[~on_thin] |= shift != 0.0
                 too_wide[~on_thin] = widest > MAX_WIDTH_M - 2 * CENTRE_MIN_CLEARANCE_M   # (NaN: False)
-            if fitter is not None and self.fit_width:
-                batch = fitter.fit(batch, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
+            if fitter is not None and self.fit_width and not fitted.all():
+                batch[~fitted] = fitter.fit(batch[~fitted], clearance_m=self.fit_clearance_m,
+                                            center=self.fit_width == "center")
             if tree is not None and self.top_anchor and (~on_thin).any():
                 before = batch[~on_thin]
                 batch[~on_thin], rise = anchor_to_top(before, fitter.points, tree, deep=self.top_anchor == "deep")
