@@ -162,3 +162,17 @@ def test_a_stray_point_beyond_a_gap_neither_widens_the_opening_nor_moves_it():
     out, _, _ = centre_closing_lines(g, np.concatenate([dice, stray]), clearance_m=FIT_CLEARANCE_M)
     assert abs(out[0, WIDTH] - (0.016 + 2 * FIT_CLEARANCE_M)) < 0.0025
     assert np.abs(out[0, 13:16] - g[0, 13:16]).max() < 0.002
+
+
+def test_deep_anchor_puts_the_fingertips_4_cm_below_the_top_and_never_deeper():
+    from sbgrasp.detectors.learned import anchor_to_top
+    from sbgrasp.grasp import DEPTH, MAX_DEPTH_M, TRANS
+
+    low = _top_down_grasp(0.0, width_m=0.09, depth_m=0.01)
+    low[0, TRANS] = (0.0, 0.0, HEIGHT_M - 0.03)       # on the side wall, 3 cm below the top
+    high = _top_down_grasp(0.0, width_m=0.09, depth_m=0.03)
+    high[0, TRANS] = (0.0, 0.0, HEIGHT_M + 0.01)      # 1 cm above the top disc
+    out, rise = anchor_to_top(np.concatenate([low, high]), _can(), deep=True)
+    np.testing.assert_allclose(out[:, DEPTH], MAX_DEPTH_M)
+    np.testing.assert_allclose(out[:, 15], HEIGHT_M, atol=0.0021)
+    assert rise[0] > 0.0 and rise[1] < 0.0            # back along the approach, and forward onto the top

@@ -520,11 +520,12 @@ def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m
     stay where they were or rise to ``max_depth_m`` (default ``MAX_DEPTH_M``, the labels'
     deepest) below the top, and the palm, a finger length behind them, clears the part's top
     by at least ``finger_length - max_depth_m``. With ``deep`` every grasp with a point between
-    the jaws reaches ``max_depth_m`` below ``x_top`` (depth ``max(x_top, 0) + max_depth_m``, the
-    antipodal sampler's deepest: jaws that close only on the upper part of a lying can squeeze it
-    out upwards). Run it after the jaw fit (it reads the opening).
+    the jaws gets its point at ``x_top`` (forward, where it lay above the part) and the depth
+    ``max_depth_m`` (the antipodal sampler's deepest: jaws that close only on the upper part of a
+    lying can squeeze it out upwards). Run it after the jaw fit (it reads the opening).
 
-    Returns ``(grasps (n, 17), rise (n,))``: how far each grasp point moved back (metres, >= 0)."""
+    Returns ``(grasps (n, 17), rise (n,))``: how far each grasp point moved back (metres; < 0:
+    forward, with ``deep`` only)."""
     from scipy.spatial import cKDTree
 
     from sbgrasp.grasp import DEPTH, HEIGHT, MAX_DEPTH_M, ROT, TRANS, WIDTH
@@ -551,11 +552,9 @@ def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m
         if not inside.any():
             continue
         x_top = float(q[inside, 0].min())
-        if x_top < 0.0:
+        if x_top < 0.0 or deep:          # (deep: a point above the part moves forward onto its top)
             rise[i] = -x_top
             g[i, DEPTH] = dmax if deep else min(d - x_top, dmax)
-        elif deep:
-            g[i, DEPTH] = x_top + dmax
     g[:, TRANS] -= R[:, :, 0] * rise[:, None]
     return g, rise
 
@@ -804,7 +803,7 @@ class LearnedDetector:
             if tree is not None and self.top_anchor and (~on_thin).any():
                 before = batch[~on_thin]
                 batch[~on_thin], rise = anchor_to_top(before, fitter.points, tree, deep=self.top_anchor == "deep")
-                changed = (rise > 0) | (batch[~on_thin][:, DEPTH] != before[:, DEPTH])
+                changed = (rise != 0) | (batch[~on_thin][:, DEPTH] != before[:, DEPTH])
                 anchored += int(changed.sum())
                 moved[~on_thin] |= changed
             t_fit += time.perf_counter() - t
