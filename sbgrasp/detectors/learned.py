@@ -38,11 +38,13 @@ a candidate a step moved that then fails them is tried once more as it was:
 - ``snap_upright_deg`` (degrees, 0 = off): a hand within that angle of straight down is made
   straight down with a level closing axis (:func:`snap_upright`);
 - ``centre_closing``: the closing line moves across the part (gripper z) to the part's widest
-  section and the opening is set to the full stroke, so that the jaw fit measures the whole chord
-  there (:func:`centre_closing_lines`); a grasp whose widest section leaves less than
-  ``CENTRE_MIN_CLEARANCE_M`` per side of the stroke is dropped (needs ``fit_width="center"``);
+  section, and the jaws are centred and opened on the chord there, measured over the whole stroke
+  on a gap-split band (:func:`centre_closing_lines`, which replaces the jaw fit for the grasps it
+  measured); a grasp whose widest section leaves less than ``CENTRE_MIN_CLEARANCE_M`` per side of
+  the stroke is dropped (needs ``fit_width="center"``);
 - ``top_anchor``: after the jaw fit the grasp point moves back along the approach to the top of
-  what is between the jaws, the fingertips at most ``MAX_DEPTH_M`` below it (:func:`anchor_to_top`).
+  what is between the jaws, the fingertips at most (``"deep"``: exactly) ``MAX_DEPTH_M`` below it
+  (:func:`anchor_to_top`).
 
 **Thin parts** (``thin_parts``; a 3 mm key lying flat): the d435 noise on the table is 1.3 mm,
 so most of the key's top lies inside the table band and below the foreground height; the key
