@@ -12,7 +12,8 @@ table test and the model-free CD; False switches both off), ``weights`` / ``seg_
 (paths; default the shipped ``sbgrasp/weights/{variant}_cpu.pt`` and ``seg_cpu.pt``),
 ``threads`` (torch threads; default: leave torch's setting), ``seed`` (point sampling),
 ``read`` (``"grid"`` / ``"angle_head"``: how (angle, depth) are read, default from the
-checkpoint's training losses, see :func:`sbgrasp.nn.decode.decode_options`), ``min_seeds`` (keep at least this many seeds, the most probably graspable, when fewer pass
+checkpoint's training losses, see :func:`sbgrasp.nn.decode.decode_options`), ``min_seeds`` (keep
+at least this many seeds, the most probably graspable, when fewer pass
 the graspable threshold; default 32), ``all_seeds`` (one grasp per seed, every seed: what
 the AP evaluation uses, ``sbgrasp.evaluation.predict``), ``crop_margin_m`` (the margin of the
 network-input crop around the foreground, metres; default 0.02 as in training), ``fg_height_m``
@@ -25,8 +26,25 @@ fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.0
 ``collision_config`` (a :class:`sbgrasp.nn.collision.CollisionConfig` or a dict of its fields),
 ``cluster_max_seeds`` / ``cluster_max_votes`` (OBS: the mean shift's seed and vote caps; default
 ``CLUSTER_MAX_SEEDS`` = 256, or the seg net's ``ms_max_seeds`` if lower, / ``CLUSTER_MAX_VOTES`` = 2048),
-``thin_parts`` (default True: parts lower than the table noise lets single points show, below).
+``thin_parts`` (default True: parts lower than the table noise lets single points show, below),
+``centre_closing`` / ``snap_upright_deg`` / ``top_anchor`` (the can steps, below; default off).
 ``settings()`` returns them all, as the trial runner records them.
+
+**Can steps** (issue 28: on ``isolated_cans`` the networks' grasps closed on off-centre chords,
+leaned 6.6 degrees, and sat on the visible side wall below a can's top, so the palm or a finger
+landed on it). Each acts on the candidates not on a thin part, before the table test and the CD;
+a candidate a step moved that then fails them is tried once more as it was:
+
+- ``snap_upright_deg`` (degrees, 0 = off): a hand within that angle of straight down is made
+  straight down with a level closing axis (:func:`snap_upright`);
+- ``centre_closing``: the closing line moves across the part (gripper z) to the part's widest
+  section, and the jaws are centred and opened on the chord there, measured over the whole stroke
+  on a gap-split band (:func:`centre_closing_lines`, which replaces the jaw fit for the grasps it
+  measured); a grasp whose widest section leaves less than ``CENTRE_MIN_CLEARANCE_M`` per side of
+  the stroke is dropped (needs ``fit_width="center"``);
+- ``top_anchor``: after the jaw fit the grasp point moves back along the approach to the top of
+  what is between the jaws, the fingertips at most (``"deep"``: exactly) ``MAX_DEPTH_M`` below it
+  (:func:`anchor_to_top`).
 
 **Thin parts** (``thin_parts``; a 3 mm key lying flat): the d435 noise on the table is 1.3 mm,
 so most of the key's top lies inside the table band and below the foreground height; the key
@@ -49,8 +67,10 @@ Grasps: per kept seed (top view = argmax of view score x ``upright ** upright_po
 candidate per depth bin (``nn.decode``); then
 
 -. **thin parts**: a candidate on a thin part comes from straight above, across the part (above);
+-. the **can steps** (above): upright snap, then the closing line centred (off by default);
 0. the **jaw fit** (``fit_width``): opening = span of the points in the jaws' reach + 2 x
-   ``fit_clearance_m``, grasp point moved to the middle of the span (``"center"``);
+   ``fit_clearance_m``, grasp point moved to the middle of the span (``"center"``); then, with
+   ``top_anchor``, the grasp point moved back to the top of what the jaws close on;
 1. the **table test**: a candidate whose fingers or palm (the box gripper of the labels,
    opened to the grasp's width) reach below the table plane ``z = workspace_min_m[2]``
    (world frame; the box test of the labels' scene collisions) gets a shorter depth, so that
@@ -97,6 +117,12 @@ THIN_MIN_POINTS = 5         #     cells of >= 5 points average 0 +- 0.3 mm, a 3 
 THIN_NEAR_M = 0.003         # a grasp point this close to a thin part's point is a grasp on the thin part
 THIN_ANGLES = 12            # thin-part grasps: in-plane angles tried over pi
 THIN_ANGLE_TOL_M = 0.002    # ... spans this close to the narrowest count as equal (the candidate's angle wins)
+CENTRE_MAX_SHIFT_M = 0.06   # centre_closing: the closing line moves at most this far across (gripper z, metres) ...
+CENTRE_STEP_M = 0.002       # ... in steps of this size, to the middle of the offsets ...
+CENTRE_TOL_M = 0.003        # ... whose span is within this of the widest (metres) ...
+CENTRE_MIN_POINTS = 4       # ... counting offsets whose jaw band holds at least this many points;
+CENTRE_MIN_CLEARANCE_M = 0.005  # a widest section that leaves less than this per side of the stroke: rejected
+CENTRE_GAP_M = 0.008        # a gap this wide across the closing line ends the part (the sampler's gap_m)
 
 _MODEL_CACHE: dict = {}
 
@@ -328,6 +354,213 @@ def thin_part_grasps(grasps: np.ndarray, inp: DetectorInput, fitter, num_angles:
     return g
 
 
+def _band_segments(y: np.ndarray, band: np.ndarray, gap_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per band (rows of ``band``, (K, p) bool over the points' closing-axis coordinates ``y`` (p,),
+    metres), the contiguous run of its points around ``y = 0`` that no gap wider than ``gap_m``
+    splits (the antipodal sampler's slab): ``(y_lo, y_hi, count)``, each (K,); an empty band has
+    ``count`` 0 and ``y_lo = y_hi = 0``. A stray point (table noise past the fingertips, a
+    neighbour) beyond a gap neither widens the opening nor moves its middle."""
+    ys = np.sort(np.where(band, y[None, :], np.inf), axis=1)
+    n = band.sum(axis=1)
+    with np.errstate(invalid="ignore"):  # inf - inf past the last point
+        gap = np.diff(ys, axis=1) > gap_m
+    seg = np.concatenate([np.zeros((len(ys), 1), dtype=np.int64), np.cumsum(gap, axis=1)], axis=1)
+    # the run of the first point at or beyond y = 0, or of the last one if all lie below
+    k0 = np.minimum((ys < 0.0).sum(axis=1), np.maximum(n - 1, 0))
+    if ys.shape[1] > 1:   # ... or of the last one below 0 when that one is nearer
+        below = np.maximum(k0 - 1, 0)
+        rows = np.arange(len(ys))
+        nearer = (k0 > 0) & (np.abs(ys[rows, below]) < np.abs(ys[rows, k0]))
+        k0 = np.where(nearer, below, k0)
+    seg0 = seg[np.arange(len(ys)), k0]
+    member = (seg == seg0[:, None]) & np.isfinite(ys)
+    count = member.sum(axis=1)
+    has = count > 0
+    y_lo = np.where(has, np.where(member, ys, np.inf).min(axis=1), 0.0)
+    y_hi = np.where(has, np.where(member, ys, -np.inf).max(axis=1), 0.0)
+    return y_lo, y_hi, count
+
+
+def centre_closing_lines(grasps: np.ndarray, points: np.ndarray, tree=None, max_shift_m: float = CENTRE_MAX_SHIFT_M,
+                         step_m: float = CENTRE_STEP_M, tol_m: float = CENTRE_TOL_M,
+                         min_points: int = CENTRE_MIN_POINTS, finger_length_m: float | None = None,
+                         finger_width_m: float | None = None, clearance_m: float | None = None,
+                         gap_m: float = CENTRE_GAP_M) -> tuple[np.ndarray, np.ndarray]:
+    """Move each grasp's closing line across the part it closes on, to the part's widest section.
+
+    ``grasps`` (n, 17) and ``points`` (m, 3, the observed cloud: the jaw fit's voxelised CD cloud)
+    share one frame (the camera's; metres); ``tree``: a ``scipy.spatial.cKDTree`` of ``points``
+    (built when None). In each grasp's gripper frame (x approach, y closing axis, z across both)
+    the jaw band at offset ``c`` holds the points with ``depth - finger_length < x < depth``,
+    ``|y| <= MAX_WIDTH_M / 2 + finger_width`` and ``|z - c| < height / 2``; its span is that of
+    its run of points around ``y = 0`` that no gap wider than ``gap_m`` splits
+    (:func:`_band_segments`). Over the offsets ``c`` in ``[-max_shift_m, max_shift_m]`` (steps of
+    ``step_m``) with at least ``min_points`` points in the band, the offsets whose span is within
+    ``tol_m`` of the widest form a run around the widest one; the grasp point moves by the middle
+    of that run along the gripper z. A round part (a can seen from above: spans
+    ``2 sqrt(r^2 - (c - c0)^2)``) is then closed on across its axis ``c0`` instead of on an
+    off-centre chord, whose contacts face away from the closing axis and squeeze the part out;
+    a part of even width (a box face) only moves towards the middle of its extent within the
+    search. On the new line the jaws are centred along the closing axis on the band's run and
+    opened to its span + 2 ``clearance_m`` (default ``FIT_CLEARANCE_M``; capped at
+    ``MAX_WIDTH_M``): the jaw fit, measured over the whole stroke (the network's opening would cut
+    a chord short), without a stray point beyond a gap. The closing axis, approach, depth and
+    score are kept; run the table test and the CD afterwards, not the jaw fit.
+
+    Returns ``(moved grasps (n, 17), shift (n,), widest (n,))``: the offset applied along each
+    grasp's gripper z (metres) and the span of the widest band (metres; NaN where no band held
+    enough points: such a grasp is unchanged, and the jaw fit should fit it)."""
+    from scipy.spatial import cKDTree
+
+    from sbgrasp.grasp import DEPTH, HEIGHT, MAX_WIDTH_M, ROT, TRANS, WIDTH
+    from sbgrasp.nn.collision import FINGER_LENGTH_M, FINGER_WIDTH_M
+
+    fl = FINGER_LENGTH_M if finger_length_m is None else float(finger_length_m)
+    fw = FINGER_WIDTH_M if finger_width_m is None else float(finger_width_m)
+    g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    clearance = FIT_CLEARANCE_M if clearance_m is None else float(clearance_m)
+    shift = np.zeros(len(g))
+    along = np.zeros(len(g))
+    width = np.zeros(len(g))
+    widest = np.full(len(g), np.nan)
+    if len(g) == 0 or len(P) == 0:
+        return g, shift, widest
+    if tree is None:
+        tree = cKDTree(P)
+    k = int(np.floor(max_shift_m / step_m + 1e-9))
+    offsets = np.arange(-k, k + 1) * step_m                                     # (K,)
+    R = g[:, ROT].reshape(-1, 3, 3)
+    half_y = MAX_WIDTH_M / 2 + fw
+    for i in range(len(g)):
+        d, hh = g[i, DEPTH], g[i, HEIGHT] / 2
+        centre = g[i, TRANS] + R[i, :, 0] * (d - fl / 2)
+        radius = float(np.sqrt((fl / 2) ** 2 + half_y ** 2 + (max_shift_m + hh) ** 2)) + 1e-6
+        idx = tree.query_ball_point(centre, radius)
+        if len(idx) < min_points:
+            continue
+        q = (P[idx] - g[i, TRANS]) @ R[i]                                     # gripper frame
+        keep = (q[:, 0] > d - fl) & (q[:, 0] < d) & (np.abs(q[:, 1]) <= half_y) & (np.abs(q[:, 2]) < max_shift_m + hh)
+        q = q[keep]
+        if len(q) < min_points:
+            continue
+        band = np.abs(q[None, :, 2] - offsets[:, None]) < hh                    # (K, p)
+        y_lo, y_hi, count = _band_segments(q[:, 1], band, gap_m)
+        span = y_hi - y_lo
+        full = count >= min_points
+        # the part the line closes on: the run of populated offsets around the candidate's own (c = 0)
+        if not full.any():
+            continue
+        c0 = int(np.argmin(np.where(full, np.abs(offsets), np.inf)))
+        a = b = c0
+        while a > 0 and full[a - 1]:
+            a -= 1
+        while b < len(offsets) - 1 and full[b + 1]:
+            b += 1
+        span[:a] = span[b + 1:] = -np.inf
+        span = np.where(full, span, -np.inf)
+        best = int(np.argmax(span))
+        if not np.isfinite(span[best]):
+            continue
+        near = span >= span[best] - tol_m
+        lo = hi = best                                   # the run of near-widest offsets around the widest
+        while lo > 0 and near[lo - 1]:
+            lo -= 1
+        while hi < len(offsets) - 1 and near[hi + 1]:
+            hi += 1
+        m = (lo + hi) // 2                               # the middle of the run (a half step: the lower)
+        shift[i] = offsets[m]
+        along[i] = 0.5 * (y_lo[m] + y_hi[m])
+        width[i] = min(MAX_WIDTH_M, span[m] + 2.0 * clearance)
+        widest[i] = span[best]
+    g[:, TRANS] += R[:, :, 2] * shift[:, None] + R[:, :, 1] * along[:, None]
+    measured = np.isfinite(widest)
+    g[measured, WIDTH] = width[measured]
+    return g, shift, widest
+
+
+def snap_upright(grasps: np.ndarray, inp: DetectorInput, max_tilt_deg: float) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame grasps (n, 17) whose approach is within ``max_tilt_deg`` (degrees) of straight
+    down (world ``-z``), made straight down: the approach becomes the world's ``-z``, the closing
+    axis the candidate's made horizontal (world frame), about the same grasp point; depth, width
+    and score are kept. The network's most upright views lean 6-8 degrees, so its fingers slant
+    against the vertical wall of an upright part (a can) over their 6 cm, into the side the camera
+    does not see. Returns ``(grasps, snapped (n,) bool)``."""
+    from sbgrasp.grasp import ROT
+
+    g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
+    n = len(g)
+    if n == 0 or max_tilt_deg <= 0:
+        return g, np.zeros(n, dtype=bool)
+    Tr = np.asarray(inp.T_world_cam, dtype=np.float64)[:3, :3]
+    Rw = Tr[None] @ g[:, ROT].reshape(n, 3, 3)
+    y = Rw[:, :, 1].copy()
+    y[:, 2] = 0.0
+    norm = np.linalg.norm(y, axis=1)
+    snap = (-Rw[:, 2, 0] >= np.cos(np.deg2rad(max_tilt_deg))) & (norm > 1e-6)
+    if not snap.any():
+        return g, snap
+    a = np.array([0.0, 0.0, -1.0])
+    ys = y[snap] / norm[snap, None]
+    Rn = np.stack([np.broadcast_to(a, ys.shape), ys, np.cross(a, ys)], axis=2)   # columns x y z
+    g[snap, ROT] = (Tr.T[None] @ Rn).reshape(-1, 9)
+    return g, snap
+
+
+def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m: float | None = None,
+                  finger_length_m: float | None = None, deep: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Move each grasp's point back along its approach to the top of what its jaws close on.
+
+    ``grasps`` (n, 17) and ``points`` (m, 3) share one frame (the camera's; metres); ``tree``: a
+    ``scipy.spatial.cKDTree`` of ``points`` (built when None). In the gripper frame the points
+    between the jaws and up to a finger length behind them, where the palm would be
+    (``depth - 2 finger_length < x < depth``, ``|y| <= width / 2``, ``|z| < height / 2``), reach
+    up to ``x_top`` (their least x, the first surface along the approach). Where that lies behind
+    the grasp point (``x_top < 0``: a point on the side of a can below its top, the network's
+    usual grasp point on a part seen from the side) the grasp point moves to ``x_top`` and the
+    depth becomes ``min(depth - x_top, max_depth_m)``: the fingertips
+    stay where they were or rise to ``max_depth_m`` (default ``MAX_DEPTH_M``, the labels'
+    deepest) below the top, and the palm, a finger length behind them, clears the part's top
+    by at least ``finger_length - max_depth_m``. With ``deep`` every grasp with a point between
+    the jaws gets its point at ``x_top`` (forward, where it lay above the part) and the depth
+    ``max_depth_m`` (the antipodal sampler's deepest: jaws that close only on the upper part of a
+    lying can squeeze it out upwards). Run it after the jaw fit (it reads the opening).
+
+    Returns ``(grasps (n, 17), rise (n,))``: how far each grasp point moved back (metres; < 0:
+    forward, with ``deep`` only)."""
+    from scipy.spatial import cKDTree
+
+    from sbgrasp.grasp import DEPTH, HEIGHT, MAX_DEPTH_M, ROT, TRANS, WIDTH
+    from sbgrasp.nn.collision import FINGER_LENGTH_M
+
+    fl = FINGER_LENGTH_M if finger_length_m is None else float(finger_length_m)
+    dmax = MAX_DEPTH_M if max_depth_m is None else float(max_depth_m)
+    g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    rise = np.zeros(len(g))
+    if len(g) == 0 or len(P) == 0:
+        return g, rise
+    if tree is None:
+        tree = cKDTree(P)
+    R = g[:, ROT].reshape(-1, 3, 3)
+    for i in range(len(g)):
+        d, hw, hh = g[i, DEPTH], g[i, WIDTH] / 2, g[i, HEIGHT] / 2
+        centre = g[i, TRANS] + R[i, :, 0] * (d - fl)
+        idx = tree.query_ball_point(centre, float(np.sqrt(fl ** 2 + hw ** 2 + hh ** 2)) + 1e-6)
+        if not idx:
+            continue
+        q = (P[idx] - g[i, TRANS]) @ R[i]
+        inside = (q[:, 0] > d - 2 * fl) & (q[:, 0] < d) & (np.abs(q[:, 1]) <= hw) & (np.abs(q[:, 2]) < hh)
+        if not inside.any():
+            continue
+        x_top = float(q[inside, 0].min())
+        if x_top < 0.0 or deep:          # (deep: a point above the part moves forward onto its top)
+            rise[i] = -x_top
+            g[i, DEPTH] = dmax if deep else min(d - x_top, dmax)
+    g[:, TRANS] -= R[:, :, 0] * rise[:, None]
+    return g, rise
+
+
 class LearnedDetector:
     """A trained grasp model behind the detector protocol (see the module docstring)."""
 
@@ -339,7 +572,8 @@ class LearnedDetector:
                  read: str | None = None, crop_margin_m: float = MARGIN_M, fg_height_m: float = FG_HEIGHT_M,
                  fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
                  fit_clearance_m: float = FIT_CLEARANCE_M, cluster_max_seeds: int | None = None,
-                 cluster_max_votes: int = CLUSTER_MAX_VOTES, thin_parts: bool = True):
+                 cluster_max_votes: int = CLUSTER_MAX_VOTES, thin_parts: bool = True,
+                 centre_closing: bool = False, snap_upright_deg: float = 0.0, top_anchor: bool = False):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -390,6 +624,17 @@ class LearnedDetector:
         if not isinstance(thin_parts, (bool, np.bool_)):
             raise ValueError(f"thin_parts must be true or false, got {thin_parts!r}")
         self.thin_parts = bool(thin_parts)
+        if not isinstance(centre_closing, (bool, np.bool_)):
+            raise ValueError(f"centre_closing must be true or false, got {centre_closing!r}")
+        if centre_closing and fit_width != "center":
+            raise ValueError("centre_closing needs fit_width='center' (the fit refits the moved jaws)")
+        self.centre_closing = bool(centre_closing)
+        self.snap_upright_deg = float(snap_upright_deg)
+        if top_anchor not in (False, True, "deep"):
+            raise ValueError(f"top_anchor must be false, true or 'deep', got {top_anchor!r}")
+        self.top_anchor = top_anchor if top_anchor == "deep" else bool(top_anchor)
+        if not 0.0 <= self.snap_upright_deg <= 30.0:
+            raise ValueError(f"snap_upright_deg must be in [0, 30] degrees, got {snap_upright_deg!r}")
         self.fg_height_m = float(fg_height_m)
         if not 0.0 <= self.fg_height_m <= 0.2:
             raise ValueError(f"fg_height_m must be in [0, 0.2] m, got {fg_height_m!r}")
@@ -422,7 +667,9 @@ class LearnedDetector:
         out = {"variant": self.variant, "strategy": self.strategy, "collision_detection": self.collision_detection,
                "collision_config": asdict(self.collision_config or CollisionConfig()), "min_seeds": self.min_seeds,
                "all_seeds": self.all_seeds, "read": self.decode.get("read"), "crop_margin_m": self.crop_margin_m,
-               "fg_height_m": self.fg_height_m, "thin_parts": self.thin_parts, "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
+               "fg_height_m": self.fg_height_m, "thin_parts": self.thin_parts, "centre_closing": self.centre_closing,
+               "snap_upright_deg": self.snap_upright_deg, "top_anchor": self.top_anchor,
+               "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
                "upright_power": self.upright_power, "seed": self.seed, "weights": weights(self.weights_file)}
         if self.seg_model is not None:
             out["seg_weights"] = weights(self.seg_weights_file)
@@ -493,7 +740,7 @@ class LearnedDetector:
         checking every candidate and keeping each seed's best would, at a fraction of the fits.
         Fills ``counts`` (``checked``: candidates fitted and tested; ``table_ok`` / ``cd_ok``: of
         those, passing the table test / both). Returns ``(grasps, seconds spent in the fits)``."""
-        from sbgrasp.grasp import SCORE
+        from sbgrasp.grasp import DEPTH, MAX_WIDTH_M, SCORE
 
         g = np.array(grasps, dtype=np.float64).reshape(-1, 17)
         seeds = np.asarray(seeds).reshape(-1)
@@ -515,11 +762,16 @@ class LearnedDetector:
             from sbgrasp.nn.collision import JawFit
 
             fitter = JawFit(cd_cloud)
+        tree = None
+        if (self.centre_closing or self.top_anchor) and fitter is not None and len(fitter.points):
+            from scipy.spatial import cKDTree
+
+            tree = cKDTree(fitter.points)
         if self.collision_detection and len(g):
             from sbgrasp.nn.collision import ModelFreeCollisionDetector
 
             detector = ModelFreeCollisionDetector(cd_cloud, self.collision_config)
-        checked = table_ok = cd_ok = checked_thin = 0
+        checked = table_ok = cd_ok = checked_thin = centred = snapped_n = anchored = kept_unmoved = rejected_wide = 0
         t_fit = 0.0
         for r in range(int(rank.max()) + 1 if len(order) else 0):
             pick = (rank == r) & (chosen[group] < 0)
@@ -532,23 +784,74 @@ class LearnedDetector:
             if on_thin.any():
                 batch[on_thin] = thin_part_grasps(batch[on_thin], inp, fitter, clearance_m=self.fit_clearance_m)
                 checked_thin += int(on_thin.sum())
-            if fitter is not None and self.fit_width:
-                batch = fitter.fit(batch, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
+            moved = np.zeros(len(rows), dtype=bool)      # snapped upright or centred (steps 0a, 0b)
+            too_wide = np.zeros(len(rows), dtype=bool)   # the part's widest section overfills the stroke
+            fitted = np.zeros(len(rows), dtype=bool)     # the centring fitted the jaws already
+            unmoved = batch.copy()
+            if self.snap_upright_deg > 0 and (~on_thin).any():
+                batch[~on_thin], snapped = snap_upright(batch[~on_thin], inp, self.snap_upright_deg)
+                moved[~on_thin] = snapped
+                snapped_n += int(snapped.sum())
+            if tree is not None and self.centre_closing and (~on_thin).any():
+                batch[~on_thin], shift, widest = centre_closing_lines(batch[~on_thin], fitter.points, tree,
+                                                                      clearance_m=self.fit_clearance_m)
+                fitted[~on_thin] = np.isfinite(widest)
+                centred += int((shift != 0.0).sum())
+                moved[~on_thin] |= shift != 0.0
+                too_wide[~on_thin] = widest > MAX_WIDTH_M - 2 * CENTRE_MIN_CLEARANCE_M   # (NaN: False)
+            if fitter is not None and self.fit_width and not fitted.all():
+                batch[~fitted] = fitter.fit(batch[~fitted], clearance_m=self.fit_clearance_m,
+                                            center=self.fit_width == "center")
+            if tree is not None and self.top_anchor and (~on_thin).any():
+                before = batch[~on_thin]
+                batch[~on_thin], rise = anchor_to_top(before, fitter.points, tree, deep=self.top_anchor == "deep")
+                changed = (rise != 0) | (batch[~on_thin][:, DEPTH] != before[:, DEPTH])
+                anchored += int(changed.sum())
+                moved[~on_thin] |= changed
             t_fit += time.perf_counter() - t
-            ok = np.ones(len(rows), dtype=bool)
+            ok, n_table = self._check(batch, inp, on_thin, detector)
+            ok &= ~too_wide
+            rejected_wide += int(too_wide.sum())
+            if detector is not None and moved.any():  # a moved line that fails: the candidate's own line
+                back = moved & ~ok & ~too_wide
+                if back.any():
+                    t = time.perf_counter()
+                    retry = unmoved[back]
+                    if fitter is not None and self.fit_width:
+                        retry = fitter.fit(retry, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
+                    t_fit += time.perf_counter() - t
+                    ok_back, _ = self._check(retry, inp, on_thin[back], detector)
+                    idx = np.flatnonzero(back)
+                    batch[idx[ok_back]] = retry[ok_back]
+                    ok[idx[ok_back]] = True
+                    kept_unmoved += int(ok_back.sum())
             if detector is not None:
-                batch, ok = fit_above_table(batch, inp, lift=on_thin)
-                table_ok += int(ok.sum())
-                if ok.any():
-                    collide, empty = detector.detect(batch[ok])
-                    ok[np.flatnonzero(ok)] = ~collide & ~empty
+                table_ok += n_table
                 cd_ok += int(ok.sum())
             checked += len(rows)
             g[rows[ok]] = batch[ok]  # (rows of later rounds are other rows: in place is safe)
             chosen[grp[ok]] = rows[ok]
         if detector is not None:
             counts.update(checked=checked, thin=checked_thin, table_ok=table_ok, cd_ok=cd_ok)
+            if self.centre_closing or self.snap_upright_deg > 0 or self.top_anchor:
+                counts.update(centred=centred, snapped=snapped_n, anchored=anchored, kept_unmoved=kept_unmoved,
+                              too_wide=rejected_wide)
         return g[chosen[chosen >= 0]], t_fit
+
+    @staticmethod
+    def _check(batch: np.ndarray, inp: DetectorInput, on_thin: np.ndarray, detector) -> tuple[np.ndarray, int]:
+        """``(ok (n,) bool, number passing the table test)`` of camera-frame grasps ``batch`` (n, 17):
+        the table test (which may shorten a depth or lift a thin-part grasp: ``batch`` is updated in
+        place) and the model-free CD ``detector``; all pass without one."""
+        if detector is None:
+            return np.ones(len(batch), dtype=bool), len(batch)
+        fitted, ok = fit_above_table(batch, inp, lift=on_thin)
+        batch[:] = fitted
+        n_table = int(ok.sum())
+        if ok.any():
+            collide, empty = detector.detect(batch[ok])
+            ok[np.flatnonzero(ok)] = ~collide & ~empty
+        return ok, n_table
 
 
 def _factory(variant: str, strategy: str):
