@@ -2,7 +2,8 @@
 defaults, then the simulated seconds per attempt and the outcomes of the pair.
 
 For each dev protocol named, writes a copy with the legacy values (``AttemptConfig.LEGACY_TIMING``
-and ``sleep_threshold`` 0; ``--variant holdonly`` keeps only the new hold) into OUT/protocols,
+and ``sleep_threshold`` 0) and with each ``--variant`` (default: the defaults; ``holdonly``,
+``approachonly``, ``binonly``: one new setting alone) into OUT/protocols,
 runs ``sbgrasp trials`` with both (one worker, the antipodal detector unless ``--detector``),
 resuming what is there, and prints the mean simulated seconds per executed attempt, then runs
 ``scripts/same_outcomes.py`` and ``sbgrasp compare`` on each pair. docs/guide/cell.md
@@ -23,6 +24,9 @@ ROOT = Path(__file__).resolve().parents[1]
 VARIANTS = {
     "legacy": ({"waypoint_settle": True, "hold_rest_s": 0.0, "bin_release": "open"}, {"sleep_threshold": 0.0}),
     "holdonly": ({"waypoint_settle": True, "bin_release": "open"}, {"sleep_threshold": 0.0}),
+    "approachonly": ({"hold_rest_s": 0.0, "bin_release": "open"}, {"sleep_threshold": 0.0}),
+    "binonly": ({"waypoint_settle": True, "hold_rest_s": 0.0}, {"sleep_threshold": 0.0}),
+    "dwell": ({"waypoint_settle": True}, {}),
     "nosleep": ({}, {"sleep_threshold": 0.0}),
     "new": ({}, {}),
 }
@@ -54,18 +58,22 @@ def main() -> None:
     ap.add_argument("protocols", nargs="+", help="dev protocol names (benchmarks/protocols/<name>.json)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--detector", default="antipodal")
-    ap.add_argument("--variant", default="new", choices=[v for v in VARIANTS if v != "legacy"],
-                    help="what is compared with the legacy timing (default: every default)")
+    ap.add_argument("--variant", action="append", choices=[v for v in VARIANTS if v != "legacy"],
+                    help="what is compared with the legacy timing, repeatable (default: every default); "
+                         "holdonly / approachonly / binonly: one setting alone; nosleep: all but sleeping; "
+                         "dwell: the defaults with the dwell after every waypoint")
+    ap.add_argument("--workers", type=int, default=1, help="workers per run (outcomes do not depend on it)")
     args = ap.parse_args()
     out = Path(args.out)
     for name in args.protocols:
         runs = {}
-        for variant in ("legacy", args.variant):
+        variants = args.variant or ["new"]
+        for variant in ("legacy", *variants):
             proto = protocol_file(name, variant, out / "protocols")
             run = out / f"{name}_{variant}"
             kind = json.loads(proto.read_text())["kind"]
             cmd = [sys.executable, "-m", "sbgrasp.cli", "trials", kind, "--protocol", str(proto), "--detector",
-                   args.detector, "--workers", "1", "--no-report", "--out", str(run)]
+                   args.detector, "--workers", str(args.workers), "--no-report", "--out", str(run)]
             if run.exists():
                 cmd.append("--resume")
             subprocess.run(cmd, check=True)
@@ -73,9 +81,10 @@ def main() -> None:
         for variant, run in runs.items():
             s, n = mean_sim_s(run)
             print(f"{name} {variant}: {s:.3f} simulated s per executed attempt ({n} attempts)")
-        pair = [str(runs["legacy"]), str(runs[args.variant])]
-        subprocess.run([sys.executable, str(ROOT / "scripts" / "same_outcomes.py"), *pair])
-        subprocess.run([sys.executable, "-m", "sbgrasp.cli", "compare", *pair])
+        for variant in variants:
+            pair = [str(runs["legacy"]), str(runs[variant])]
+            subprocess.run([sys.executable, str(ROOT / "scripts" / "same_outcomes.py"), *pair])
+            subprocess.run([sys.executable, "-m", "sbgrasp.cli", "compare", *pair])
 
 
 if __name__ == "__main__":
