@@ -3,7 +3,9 @@ defaults, then the simulated seconds per attempt and the outcomes of the pair.
 
 For each dev protocol named, writes a copy with the legacy values (``AttemptConfig.LEGACY_TIMING``
 and ``sleep_threshold`` 0) and with each ``--variant`` (default: the defaults; ``holdonly``,
-``approachonly``, ``binonly``: one new setting alone) into OUT/protocols,
+``approachonly``, ``binonly``: one new setting alone; ``legacy1step``: the null control, the
+legacy timing with one simulation step more of the hold, whose difference from the legacy run
+is what chaotic divergence alone gives) into OUT/protocols,
 runs ``sbgrasp trials`` with both (one worker, the antipodal detector unless ``--detector``),
 resuming what is there, and prints the mean simulated seconds per executed attempt, then runs
 ``scripts/same_outcomes.py`` and ``sbgrasp compare`` on each pair. docs/guide/cell.md
@@ -27,6 +29,11 @@ VARIANTS = {
     "approachonly": ({"hold_rest_s": 0.0, "bin_release": "open"}, {"sleep_threshold": 0.0}),
     "binonly": ({"waypoint_settle": True, "hold_rest_s": 0.0}, {"sleep_threshold": 0.0}),
     "dwell": ({"waypoint_settle": True}, {}),
+    # the null control: the legacy timing with one 1/240 s step more of the hold after the lift,
+    # which changes no outcome by itself but perturbs the state, so that a clutter run diverges
+    # from the legacy one as any variant does: the spread that chaos alone gives
+    "legacy1step": ({"waypoint_settle": True, "hold_rest_s": 0.0, "bin_release": "open",
+                     "hold_after_lift_s": 1.0 + 1.0 / 240.0}, {"sleep_threshold": 0.0}),
     "nosleep": ({}, {"sleep_threshold": 0.0}),
     "new": ({}, {}),
 }

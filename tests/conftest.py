@@ -59,6 +59,10 @@ SIM_TESTS: dict[str, dict[str, str]] = {
     "test_bench.py": {
         "test_identical_runs_pass_and_degraded_detector_fails": "trial runs",
     },
+    "test_open3d_import.py": {
+        "test_open3d_is_loaded_without_dash_and_its_plotly_viewer_loads_on_first_use":
+            "3 s, no simulator: a subprocess imports Open3D, then its Plotly viewer",
+    },
     "test_catalogue.py": {
         "test_collision_volume_near_mesh_volume": "2.5 s, no simulator",
         "test_rebuild_is_deterministic_quick": "builds objects (their stable poses are settled in PyBullet)",

@@ -1,6 +1,6 @@
 """Simulated time per attempt: the phases add up, and the settings that take out time deciding
-nothing (the hold that ends at rest, no dwell between waypoints, the object taken out over the
-bin, sleeping objects) keep what they must keep."""
+nothing (the hold that ends at rest, the object taken out over the bin, sleeping objects; the
+option of no dwell between waypoints) keep what they must keep."""
 
 import dataclasses
 

@@ -100,6 +100,24 @@ def test_overrides_must_match_the_recorded_protocol(root):
     assert render(spec, plots=False).problems == []
 
 
+def test_a_run_of_another_table_is_read_from_its_folder(root):
+    spec = _spec(root)
+    raw = json.loads(spec.path.read_text())
+    (root / "elsewhere").mkdir()
+    (root / "results" / "i_full").rename(root / "elsewhere" / "i_full")
+    assert any(p.startswith("i_full: no run") for p in render(load_spec(spec.path), plots=False).problems)
+    raw["runs"][3]["folder"] = "elsewhere/i_full"
+    spec.path.write_text(json.dumps(raw))
+    spec = load_spec(spec.path)
+    assert spec.run_dir(spec.run("i_full")) == root / "elsewhere" / "i_full"
+    assert render(spec, plots=False).problems == []
+    for bad in ("/abs/path", "../outside"):
+        raw["runs"][3]["folder"] = bad
+        spec.path.write_text(json.dumps(raw))
+        with pytest.raises(SpecError, match="folder must be a path inside the repository"):
+            load_spec(spec.path)
+
+
 def test_bad_specs_name_the_field(tmp_path):
     (tmp_path / "experiments").mkdir()
     path = tmp_path / "experiments" / "bad.json"

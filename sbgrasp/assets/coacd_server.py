@@ -21,7 +21,9 @@ class CoacdCrash(RuntimeError):
 
 
 def import_coacd():
-    import open3d  # noqa: F401  (must precede coacd: the other order crashes with std::bad_cast)
+    from sbgrasp.core.open3d_import import load_open3d
+
+    load_open3d()  # must precede coacd: the other order crashes with std::bad_cast
     import coacd
 
     try:

@@ -164,8 +164,11 @@ def limit_faces(tm, max_faces: int = VISUAL_MAX_FACES):
         if out.is_watertight and out.volume > 0:
             return out
     # not a strict 2-manifold for manifold3d (e.g. an imported mesh): quadric decimation with open3d
-    import open3d as o3d
     import trimesh
+
+    from sbgrasp.core.open3d_import import load_open3d
+
+    o3d = load_open3d()
 
     o = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.asarray(tm.vertices)), o3d.utility.Vector3iVector(np.asarray(tm.faces)))
     o = o.simplify_quadric_decimation(int(max_faces))

@@ -563,8 +563,11 @@ def planned_scenes(config: DatasetConfig) -> list[tuple[str, str, int]]:
 
 
 def _software() -> dict:
-    import open3d
     import trimesh
+
+    from sbgrasp.core.open3d_import import load_open3d
+
+    open3d = load_open3d()
 
     vers = {"python": sys.version.split()[0], "numpy": np.__version__, "open3d": open3d.__version__,
             "trimesh": trimesh.__version__, "platform": platform.platform()}

@@ -27,8 +27,9 @@ def voxel_downsample(points: np.ndarray, voxel_m: float) -> np.ndarray:
 
 def estimate_normals(points: np.ndarray, viewpoint: np.ndarray, radius_m: float = 0.012, max_nn: int = 30) -> np.ndarray:
     """Unit normals (Open3D hybrid KD search), flipped to face ``viewpoint``."""
-    import open3d as o3d
+    from sbgrasp.core.open3d_import import load_open3d
 
+    o3d = load_open3d()
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius_m, max_nn=max_nn))
     n = np.asarray(pcd.normals)

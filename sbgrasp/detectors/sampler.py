@@ -10,10 +10,10 @@ antipodal the two contact regions are. Everything is in the world frame
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from sbgrasp.grasp import GRASP_ARRAY_LEN, MAX_WIDTH_M, rotation_from_approach
 
@@ -106,7 +106,7 @@ def sample_grasps(points: np.ndarray, normals: np.ndarray, table_z: float, rng: 
     P = len(points)
     if P < cfg.min_slab_points:
         return np.zeros((0, GRASP_ARRAY_LEN))
-    tree = cKDTree(points)
+    neighbours = _RadiusSearch(points)
     candidates = np.flatnonzero(seed_mask) if seed_mask is not None else np.arange(P)
     if len(candidates) == 0:
         return np.zeros((0, GRASP_ARRAY_LEN))
@@ -119,7 +119,7 @@ def sample_grasps(points: np.ndarray, normals: np.ndarray, table_z: float, rng: 
     out = []
     for s in seeds:
         p = points[s]
-        idx = tree.query_ball_point(p, cfg.neighbourhood_m)
+        idx = neighbours(p, cfg.neighbourhood_m)
         Q = points[idx] - p
         NQ = normals[idx]
         local = Q @ rots          # (M, Pn, 3): coordinates in each hand frame
@@ -135,6 +135,36 @@ def sample_grasps(points: np.ndarray, normals: np.ndarray, table_z: float, rng: 
     arr = np.stack(out)
     arr = arr[np.argsort(-arr[:, 0], kind="stable")]
     return arr[: cfg.max_grasps]
+
+
+class _RadiusSearch:
+    """The indices of the cloud points within ``radius_m`` of a point (squared distance <= the
+    squared radius, as SciPy's KD-tree decides it), in ascending order. The candidates come from
+    Open3D's KD-tree when Open3D is loaded already (the antipodal detector loads it for its
+    normals), else from SciPy's, so the sampler adds no import of its own; the same exact test on
+    the candidates makes the two give the same indices, on which the hand evaluation depends."""
+
+    def __init__(self, points: np.ndarray):
+        self._points = np.asarray(points, dtype=np.float64)
+        o3d = sys.modules.get("open3d")
+        if o3d is not None:
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self._points))
+            self._o3d, self._scipy = o3d.geometry.KDTreeFlann(cloud), None
+        else:
+            from scipy.spatial import cKDTree
+
+            self._o3d, self._scipy = None, cKDTree(self._points)
+
+    def __call__(self, point: np.ndarray, radius_m: float) -> np.ndarray:
+        point = np.asarray(point, dtype=np.float64)
+        wider = float(radius_m) * (1.0 + 1e-6)  # a superset, then the exact test below
+        if self._scipy is not None:
+            idx = np.asarray(self._scipy.query_ball_point(point, wider, return_sorted=True), dtype=np.int64)
+        else:
+            idx = np.sort(np.asarray(self._o3d.search_radius_vector_3d(point, wider)[1], dtype=np.int64))
+        d = self._points[idx] - point
+        d2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]
+        return idx[d2 <= float(radius_m) ** 2]
 
 
 def _slab_runs(x, y, z, depth, cfg: SamplerConfig):

@@ -17,7 +17,9 @@ A spec is a JSON file (``experiments/<name>.json``)::
 as the gap SR(A) - SR(B) with Newcombe's interval for independent rates (the generalization gap:
 the detector's own shapes against novel shapes).
 
-A run's folder is ``results_dir/<id>``; an AP model's report ``results_dir/ap/<label>.json``.
+A run's folder is ``results_dir/<id>``, or ``folder`` (relative to the repository root) for a run
+another table holds, so that two tables share one run instead of a copy; an AP model's report
+``results_dir/ap/<label>.json``.
 Paths are relative to the repository root (the spec file's parent's parent).
 """
 
@@ -48,6 +50,7 @@ class RunSpec:
     label: str = ""
     overrides: dict = field(default_factory=dict)
     detector_kwargs: dict = field(default_factory=dict)
+    folder: str = ""  # a run another table holds (relative to the repository root); "" = results_dir/id
 
     @property
     def variant(self) -> str:
@@ -95,7 +98,7 @@ class ExperimentSpec:
         raise SpecError(f"{self.path}: no run {run_id!r}")
 
     def run_dir(self, run: RunSpec) -> Path:
-        return self.results_dir / run.id
+        return self.root / run.folder if run.folder else self.results_dir / run.id
 
     def ap_report(self, label: str) -> Path:
         return self.results_dir / "ap" / f"{label}.json"
@@ -137,15 +140,19 @@ def load_spec(path: str | Path) -> ExperimentSpec:
         w = f"{where}: runs[{i}]"
         if not isinstance(r, dict):
             raise SpecError(f"{w} must be an object")
-        bad = sorted(set(r) - {"id", "protocol", "detector", "label", "detector_kwargs", *OVERRIDE_SECTIONS})
+        bad = sorted(set(r) - {"id", "protocol", "detector", "label", "detector_kwargs", "folder", *OVERRIDE_SECTIONS})
         if bad:
             raise SpecError(f"{w}: unknown field(s) {', '.join(bad)}")
         rid = _need(r, "id", str, w)
         if not _ID.match(rid):
             raise SpecError(f"{w}: id {rid!r} may hold only letters, digits and _ . + -")
         overrides = {s: dict(r[s]) for s in OVERRIDE_SECTIONS if s in r}
+        folder = r.get("folder", "")
+        if not isinstance(folder, str) or folder.startswith("/") or ".." in Path(folder).parts:
+            raise SpecError(f"{w}: folder must be a path inside the repository (relative), got {folder!r}")
         runs.append(RunSpec(rid, _need(r, "protocol", str, w), _need(r, "detector", str, w),
-                            str(r.get("label") or r["detector"]), overrides, dict(r.get("detector_kwargs") or {})))
+                            str(r.get("label") or r["detector"]), overrides, dict(r.get("detector_kwargs") or {}),
+                            folder))
     ids = [r.id for r in runs]
     dup = sorted({i for i in ids if ids.count(i) > 1})
     if dup:

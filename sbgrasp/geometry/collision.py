@@ -63,7 +63,9 @@ def _as_grasp_params(R, t, width, depth):
 
 def surface_points(mesh, voxel_m: float, seed: int = 0, spacing_m: float | None = None) -> np.ndarray:
     """Surface points at ``voxel_m`` voxels (open3d voxel_down_sample of a dense seeded sample)."""
-    import open3d as o3d
+    from sbgrasp.core.open3d_import import load_open3d
+
+    o3d = load_open3d()
 
     spacing = spacing_m or voxel_m / 4
     n = int(np.clip(mesh.area / spacing ** 2, 2000, 400_000))

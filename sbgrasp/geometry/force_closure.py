@@ -33,8 +33,9 @@ class MeshRaycaster:
     """
 
     def __init__(self, meshes=(), nthreads: int = 0):
-        import open3d as o3d  # heavy; only here
+        from sbgrasp.core.open3d_import import load_open3d
 
+        o3d = load_open3d()  # heavy; only here
         self._o3d = o3d
         self.scene = o3d.t.geometry.RaycastingScene()
         self.nthreads = int(nthreads)

@@ -67,9 +67,10 @@ class AttemptConfig:
     shake_move_time_s: float = 0.2    # duration of each shake move
     # simulated time that decides no outcome (docs/guide/cell.md, "Simulated time per attempt");
     # results files written before these settings existed ran with LEGACY_TIMING
-    waypoint_settle: bool = False     # the arm's settle dwell after every approach and lift waypoint (True) or
-    #                                   only after the last one of each (each waypoint move still starts and ends
-    #                                   at rest: the quintic time law)
+    waypoint_settle: bool = True      # the arm's settle dwell after every approach and lift waypoint (True) or
+    #                                   only after the last one of each (False; each waypoint move still starts
+    #                                   and ends at rest: the quintic time law). Kept on: without it a known-good
+    #                                   grasp of the 17 mm cube slips in 2 of 20 seeds instead of 1 (docs/guide/cell.md)
     hold_rest_s: float = 0.1          # the hold after lifting ends once every scene object has been still (the
     #                                   scene settle thresholds) for this long, or after hold_after_lift_s; 0: the
     #                                   full hold_after_lift_s always
