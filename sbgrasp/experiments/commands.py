@@ -107,8 +107,10 @@ def run_ap(spec, label: str, detector: str) -> Path:
 def render_cmd(args) -> int:
     from sbgrasp.experiments.render import (
         CALIBRATION,
+        THROUGHPUT,
         render,
         render_calibration,
+        render_throughput,
         splice_headline,
         stale_files,
         write,
@@ -133,15 +135,18 @@ def render_cmd(args) -> int:
                 print(f"wrote {path}")
             for p in rendered.problems:
                 print(f"incomplete: {p}", file=sys.stderr)
-    calib = repository_root() / CALIBRATION
-    if calib.is_file():
-        md = render_calibration(calib)
-        table = calib.parent / "table.md"
+    for name, source, renderer in (("calibration", CALIBRATION, render_calibration),
+                                   ("throughput", THROUGHPUT, render_throughput)):
+        source = repository_root() / source
+        if not source.is_file():
+            continue
+        md = renderer(source)
+        table = source.parent / "table.md"
         if new_text is not None:
-            new_text = splice_headline(new_text, "calibration", md)
+            new_text = splice_headline(new_text, name, md)
         if args.check:
             if not table.is_file() or table.read_text(encoding="utf-8") != md:
-                bad.append(f"{table.relative_to(repository_root())} differs from {calib.name}")
+                bad.append(f"{table.relative_to(repository_root())} differs from {source.name}")
         else:
             table.write_text(md, encoding="utf-8")
             print(f"wrote {table}")

@@ -578,3 +578,54 @@ def render_calibration(path: Path) -> str:
         lines.append(f"| {t['test']} | {100 * t['null_rejection_rate']:.2f} % [+- {100 * t['rate_se']:.2f}] | "
                      f"{'yes' if t['within_goal'] else 'no'} | {power} |")
     return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- throughput
+
+THROUGHPUT = Path("docs") / "results" / "throughput" / "throughput.json"
+
+
+def render_throughput(path: Path) -> str:
+    """The throughput benchmarks' JSON (``benchmarks/bench_throughput.py``) as Markdown: the speed
+    figures against their goals (issue 32), with the machine and the commands that measured them."""
+    d = json.loads(Path(path).read_text())
+    m = d["machine"]
+    t, f = d["trials"], d["floor"]
+    lines = [f"Measured on {m['cores']} cores of an {m['cpu']} (Python {m['python']}), nothing else running, "
+             f"detector `{f['isolated']['detector']}` (`python benchmarks/bench_throughput.py`: "
+             + ", ".join(f"`{c}`" for c in d["commands"].values()) + "):", "",
+             "| measure | measured | goal | what bounds it |", "|---|---|---|---|"]
+    iso, iso_old = f["isolated"], f.get("isolated_legacy")
+    lines.append(f"| isolated trial, detector excluded, one worker | {iso['harness_s_per_trial']:.3f} s"
+                 + (f" (legacy timing {iso_old['harness_s_per_trial']:.3f} s)" if iso_old else "")
+                 + f" | <= 0.35 s | physics and rendering alone: {iso['floor_s_per_trial']:.3f} s "
+                 f"({iso['steps_per_trial']:.0f} steps of {1e3 * iso['one_step_s']:.2f} ms, "
+                 f"{iso['frames_per_trial']:.1f} frames) |")
+    clu, clu_old = f["clutter"], f.get("clutter_legacy")
+    lines.append(f"| clutter scene of 8 attempts, detector excluded | {8 * clu['harness_s_per_attempt']:.1f} s"
+                 + (f" (legacy timing {8 * clu_old['harness_s_per_attempt']:.1f} s)" if clu_old else "")
+                 + f" | <= 6 s | physics: {clu['floor_s_per_trial'] / max(clu['harness_s_per_trial'], 1e-9):.0%} "
+                 f"of the scene; {1e3 * clu['one_step_s']:.2f} ms per step at 150 solver iterations, "
+                 f"{clu['steps_per_trial'] / max(1, sum(x['attempts'] for x in clu['trials']) / len(clu['trials'])):.0f}"
+                 " steps per attempt |")
+    so = t["startup_outside"]
+    first = t["startup"]
+    parts = first.get("startup_parts_s") or {}
+    lines.append(f"| start-up: {so['trials'][0]}-trial run minus {so['trials'][0]} trials at the per-trial time of "
+                 f"a {so['trials'][1]}-trial run, one worker | {so['startup_s']:.2f} s | <= 1.5 s | launch to the first "
+                 f"trial {first['startup_s']:.2f} s (worker process {parts.get('process_start', 0.0):.2f} s, environment "
+                 f"with its EGL context {parts.get('env', 0.0):.2f} s), then the first trial's imports |")
+    pair = t["isolated"]["pairs"][0]
+    lines.append(f"| 1 -> 2 workers, {pair['1_worker']['trials']} isolated trials | x{t['isolated']['speedup_1_to_2']:.2f}"
+                 f" ({pair['1_worker']['wall_s']:.1f} -> {pair['2_workers']['wall_s']:.1f} s) | >= x1.8 | "
+                 f"a trial takes {pair['2_workers']['trial_wall_s'] / max(pair['1_worker']['trial_wall_s'], 1e-9):.2f}x "
+                 "as long with both cores busy; start-up and the last trial are not shared |")
+    ray = d.get("ray")
+    if ray:
+        for r in ray["runs"]:
+            lines.append(f"| Ray backend, {r['workers']} worker(s), {ray['trials']} trials | "
+                         f"{r['ray']['trials_per_min_wall']:.1f} trials/min ({r['ray']['trials_per_min_span']:.1f} once "
+                         f"running; local {r['local']['trials_per_min_wall']:.1f} / {r['local']['trials_per_min_span']:.1f}) | "
+                         f"- | Ray's start-up {r['ray']['startup_s']:.1f} s; {r['overhead_per_trial_span_s']:+.2f} s per trial "
+                         f"once running; attempts {'identical' if r['identical_attempts'] else 'DIFFERENT'} |")
+    return "\n".join(lines) + "\n"
