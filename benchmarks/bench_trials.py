@@ -74,7 +74,7 @@ def _show(name: str, r: dict) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--detector", default="antipodal")
-    ap.add_argument("--trials", type=int, default=40, help="isolated trials of the 1- vs 2-worker runs")
+    ap.add_argument("--trials", type=int, default=40, help="isolated trials of the 1- vs 2-worker runs (of isolated_120)")
     ap.add_argument("--startup-runs", type=int, nargs=2, default=(2, 20), metavar=("SHORT", "LONG"),
                     help="trials of the two one-worker runs of the outside start-up measure")
     ap.add_argument("--pairs", type=int, default=1, help="1- and 2-worker runs, back to back, this many times")
@@ -97,14 +97,16 @@ def main() -> None:
           f"{per_trial:.3f} s per trial, start-up {outside:.2f} s (goal <= 1.5 s)")
     pairs = []
     for k in range(args.pairs):  # back to back, so that both runs of a pair see the same machine
-        one = cli_run("isolated", args.detector, 1, trials=args.trials)
-        two = cli_run("isolated", args.detector, 2, trials=args.trials)
+        # isolated_120: enough trials for --trials 40 (the shipped `isolated` protocol has 30)
+        proto = ["--protocol", str(Path(__file__).resolve().parent / "protocols" / "isolated_120.json")]
+        one = cli_run("isolated", args.detector, 1, trials=args.trials, extra=proto)
+        two = cli_run("isolated", args.detector, 2, trials=args.trials, extra=proto)
         _show(f"isolated, 1 worker (pair {k + 1})", one)
         _show(f"isolated, 2 workers (pair {k + 1})", two)
         pairs.append({"1_worker": one, "2_workers": two, "speedup_1_to_2": one["wall_s"] / two["wall_s"]})
     ratios = sorted(p["speedup_1_to_2"] for p in pairs)
     out["isolated"] = {"pairs": pairs, "speedup_1_to_2": ratios[len(ratios) // 2]}
-    print(f"speed-up 1 -> 2 workers on {args.trials} trials: " + ", ".join(f"x{r:.2f}" for r in ratios)
+    print(f"speed-up 1 -> 2 workers on {pairs[0]['1_worker']['trials']} trials: " + ", ".join(f"x{r:.2f}" for r in ratios)
           + f" (median x{out['isolated']['speedup_1_to_2']:.2f}; goal >= 1.8)")
     if args.scenes > 0:
         c1 = cli_run("clutter", args.detector, 1, scenes=args.scenes)

@@ -5,7 +5,10 @@ the repository root (it is written as an absolute path), no absolute path of thi
 gzipped to ``*.jsonl.gz`` (which :func:`sbgrasp.trials.results.load_run` reads, and a resume
 unpacks; about 8x smaller), and what the tables are not rendered from removed (``summary.json``,
 ``report.md`` / ``report.html``, ``plots/``: ``sbgrasp trials report DIR`` writes them again).
-Run before committing runs: ``python scripts/sanitize_runs.py --pack docs/results``."""
+With ``--drop-timings`` the attempt rows lose ``timings_s`` (the wall-clock seconds of each step on
+the machine that ran them: about 40 % of a packed run, read by no table; the simulated seconds
+``sim_time_s`` / ``sim_phases_s`` stay).
+Run before committing runs: ``python scripts/sanitize_runs.py --pack --drop-timings docs/results``."""
 
 from __future__ import annotations
 
@@ -65,16 +68,35 @@ def pack(run_dir: Path) -> bool:
     return done
 
 
+def drop_timings(run_dir: Path) -> bool:
+    """Rewrite the packed ``attempts.jsonl.gz`` without the rows' ``timings_s`` (True if any had it)."""
+    import gzip
+
+    path = run_dir / "attempts.jsonl.gz"
+    if not path.is_file():
+        return False
+    rows = [json.loads(line) for line in gzip.open(path, "rt", encoding="utf-8") if line.strip()]
+    if not any("timings_s" in r for r in rows):
+        return False
+    data = "".join(json.dumps({k: v for k, v in r.items() if k != "timings_s"}) + "\n" for r in rows).encode()
+    with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", filename="", mtime=0, compresslevel=9) as gz:
+        gz.write(data)
+    return True
+
+
 def main(argv: list[str]) -> int:
-    packing = "--pack" in argv
-    tops = [a for a in argv if a != "--pack"] or ["docs/results"]
-    n = packed = 0
+    flags = {"--pack", "--drop-timings"}
+    packing, dropping = "--pack" in argv, "--drop-timings" in argv
+    tops = [a for a in argv if a not in flags] or ["docs/results"]
+    n = packed = dropped = 0
     for top in tops:
         for cfg in sorted(Path(top).rglob("config.json")):
             n += sanitize(cfg.parent)
             if packing:
                 packed += pack(cfg.parent)
-    print(f"{n} run(s) rewritten, {packed} packed")
+            if dropping:
+                dropped += drop_timings(cfg.parent)
+    print(f"{n} run(s) rewritten, {packed} packed, {dropped} without wall-clock timings")
     return 0
 
 

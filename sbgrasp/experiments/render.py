@@ -616,10 +616,11 @@ def render_throughput(path: Path) -> str:
                  f"trial {first['startup_s']:.2f} s (worker process {parts.get('process_start', 0.0):.2f} s, environment "
                  f"with its EGL context {parts.get('env', 0.0):.2f} s), then the first trial's imports |")
     pair = t["isolated"]["pairs"][0]
+    slow = pair["2_workers"]["trial_wall_s"] / max(pair["1_worker"]["trial_wall_s"], 1e-9)
     lines.append(f"| 1 -> 2 workers, {pair['1_worker']['trials']} isolated trials | x{t['isolated']['speedup_1_to_2']:.2f}"
                  f" ({pair['1_worker']['wall_s']:.1f} -> {pair['2_workers']['wall_s']:.1f} s) | >= x1.8 | "
-                 f"a trial takes {pair['2_workers']['trial_wall_s'] / max(pair['1_worker']['trial_wall_s'], 1e-9):.2f}x "
-                 "as long with both cores busy; start-up and the last trial are not shared |")
+                 f"a trial takes {slow:.2f}x as long with both cores busy (so at most x{2 / slow:.2f} with no "
+                 "start-up at all); start-up and the last trial are not shared |")
     ray = d.get("ray")
     if ray:
         for r in ray["runs"]:
