@@ -81,8 +81,16 @@ def test_protocol_field_defaults_to_ideal_and_shipped_protocols_are_ideal():
     with pytest.raises(ProtocolError, match="field 'realism' must be"):
         Protocol(name="p", kind="clutter", realism=3)
     assert check_realism({"profile": "realistic", "level": 0.5})["level"] == 0.5
+    # every shipped protocol runs the ideal cell (the regression benchmarks do not move) except the
+    # harder sealed tests, which say so in their names
+    harder = {"isolated_hard_test", "isolated_test_realistic", "clutter_test_realistic"}
+    with_realism = set()
     for path in sorted(builtin_protocol_dir().glob("*.json")):
-        assert "realism" not in json.loads(path.read_text()), path  # the shipped files do not change
+        raw = json.loads(path.read_text())
+        if "realism" in raw:
+            with_realism.add(path.stem)
+            assert raw["split"] == "test" and raw["realism"] != "ideal", path
+    assert with_realism == harder
 
 
 def test_cli_takes_a_realism_profile():
