@@ -167,6 +167,8 @@ def _comparisons(spec: ExperimentSpec, loaded: dict) -> list[dict]:
         ra, rb = spec.run(a_id), spec.run(b_id)
         base = {"a": a_id, "b": b_id, "a_label": ra.label, "b_label": rb.label, "protocol": ra.protocol,
                 "variant": ra.variant}
+        if rb.protocol != ra.protocol:  # the same detector in two cells (e.g. ideal against realistic)
+            base["b_protocol"] = rb.protocol
         if a is None or b is None:
             out.append({**base, "figure": "-", "missing": True})
             continue
@@ -325,7 +327,8 @@ def _comparison_line(c: dict) -> str:
         a, b = pct(c["a_value"], ""), pct(c["b_value"], "")
         r = c.get("resolvable_80")
         res = "-" if r is None else f"{100 * r:.1f}"
-        where = c["protocol"] + (f" ({c['variant']})" if c.get("variant") else "")
+        where = c["protocol"] + (f" -> {c['b_protocol']}" if c.get("b_protocol") else "") + (
+            f" ({c['variant']})" if c.get("variant") else "")
     extra = ""
     if c.get("ratio") is not None:
         lo, hi = c["ratio_ci95"]
@@ -436,7 +439,11 @@ def _headline(spec: ExperimentSpec, runs: list, comps: list, ap_rows: list) -> s
             a = next((x for x in ap_rows if x["label"] == d), None)
             cells += ["-", "-"] if a is None else [_num(a["AP"]), _num(a["AP_S"])]
         lines.append("| " + " | ".join(cells) + " |")
-    vs = [c for c in comps if not c.get("missing") and c["a_label"] == h.get("against", "baseline")]
+    vs = [c for c in comps if not c.get("missing") and c["a_label"] == h.get("against", "baseline")
+          and "b_protocol" not in c]
+    # name the protocol where the comparisons span more than one protocol of a kind
+    named = len({c.get("protocol") for c in vs if c.get("unit") != "AP points"}) > len(
+        {c["figure"] == "isolated SR" for c in vs if c.get("unit") != "AP points"})
     if vs:
         parts = []
         for c in vs:
@@ -444,7 +451,8 @@ def _headline(spec: ExperimentSpec, runs: list, comps: list, ap_rows: list) -> s
                 d = f"{c['diff']:+.1f}"
             else:
                 d = f"{100 * c['diff']:+.1f} pp"
-            parts.append(f"{c['b_label']} {c['figure']} {d} (Holm p {p_value(c['p_holm'])})")
+            where = f" on {c['protocol']}" if named and c.get("unit") != "AP points" else ""
+            parts.append(f"{c['b_label']} {c['figure']}{where} {d} (Holm p {p_value(c['p_holm'])})")
         lines += ["", f"Against the {h.get('against', 'baseline')}, B - A with the Holm-adjusted p of its planned "
                   "test: " + "; ".join(parts) + "."]
     lines += ["", "Rates with 95 % intervals (isolated: Wilson; clutter: scenes resampled); AP in points."]
