@@ -623,12 +623,16 @@ def render_throughput(path: Path) -> str:
                  f"a {so['trials'][1]}-trial run, one worker | {so['startup_s']:.2f} s | <= 1.5 s | launch to the first "
                  f"trial {first['startup_s']:.2f} s (worker process {parts.get('process_start', 0.0):.2f} s, environment "
                  f"with its EGL context {parts.get('env', 0.0):.2f} s), then the first trial's imports |")
-    pair = t["isolated"]["pairs"][0]
+    pairs = sorted(t["isolated"]["pairs"], key=lambda q: q["speedup_1_to_2"])
+    pair = pairs[len(pairs) // 2]  # the median pair
     slow = pair["2_workers"]["trial_wall_s"] / max(pair["1_worker"]["trial_wall_s"], 1e-9)
+    each = "" if len(pairs) < 2 else (f", median of {len(pairs)} back-to-back pairs: "
+                                       + ", ".join(f"x{q['speedup_1_to_2']:.2f}" for q in pairs))
     lines.append(f"| 1 -> 2 workers, {pair['1_worker']['trials']} isolated trials | x{t['isolated']['speedup_1_to_2']:.2f}"
-                 f" ({pair['1_worker']['wall_s']:.1f} -> {pair['2_workers']['wall_s']:.1f} s) | >= x1.8 | "
-                 f"a trial takes {slow:.2f}x as long with both cores busy (so at most x{2 / slow:.2f} with no "
-                 "start-up at all); start-up and the last trial are not shared |")
+                 f" ({pair['1_worker']['wall_s']:.1f} -> {pair['2_workers']['wall_s']:.1f} s{each}) | >= x1.8 | "
+                 f"in the median pair a trial takes {slow:.2f}x as long with both cores busy (so at most "
+                 f"x{2 / slow:.2f} with no start-up at all); start-up and the last trial are not shared; the "
+                 "pairs spread widely on this shared machine |")
     ray = d.get("ray")
     if ray:
         for r in ray["runs"]:
