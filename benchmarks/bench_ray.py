@@ -27,30 +27,20 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
+
+from bench_trials import timed_trials  # this folder is on sys.path when a benchmark runs
 
 VOLATILE_ATTEMPT = {"timings_s"}
 
 
 def cli_run(backend: str, detector: str, workers: int, trials: int, address: str | None = None) -> dict:
     """One ``sbgrasp trials isolated`` run in a fresh process: wall, start-up and trial span (s)."""
-    out = Path(tempfile.mkdtemp(prefix="sbgrasp_bench_ray_")) / "run"
-    cmd = [sys.executable, "-m", "sbgrasp.cli", "trials", "isolated", "--detector", detector,
-           "--workers", str(workers), "--trials", str(trials), "--backend", backend, "--out", str(out), "--no-report"]
-    if address:
-        cmd += ["--address", address]
-    env = {**os.environ, "SBGRASP_PROGRESS": "0"}
-    t0 = time.time()
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
-    wall = time.time() - t0
-    if proc.returncode != 0:
-        raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.strip().splitlines()[-1:]}")
-    rows = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines() if line.strip()]
-    attempts = [json.loads(line) for line in (out / "attempts.jsonl").read_text().splitlines() if line.strip()]
+    args = ["isolated", "--detector", detector, "--workers", str(workers), "--trials", str(trials),
+            "--backend", backend] + (["--address", address] if address else [])
+    run = timed_trials(args, prefix="sbgrasp_bench_ray_")
+    t0, wall, rows, attempts = run["t0"], run["wall_s"], run["rows"], run["attempts"]
     first = min(r["started_at"] for r in rows)
     last_end = max(r["started_at"] + r["wall_s"] for r in rows)
     span = last_end - first

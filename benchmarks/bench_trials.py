@@ -29,26 +29,36 @@ import time
 from pathlib import Path
 
 
-def cli_run(kind: str, detector: str, workers: int, trials: int | None = None, scenes: int | None = None,
-            video: str = "none", extra: list[str] | None = None) -> dict:
-    """One ``sbgrasp trials`` run in a fresh process: wall time, start-up and its parts."""
-    out = Path(tempfile.mkdtemp(prefix="sbgrasp_bench_")) / "run"
-    cmd = [sys.executable, "-m", "sbgrasp.cli", "trials", kind, "--detector", detector, "--workers", str(workers),
-           "--out", str(out), "--no-report", "--video", video]
-    if trials is not None:
-        cmd += ["--trials", str(trials)]
-    if scenes is not None:
-        cmd += ["--scenes", str(scenes)]
-    cmd += extra or []
+def timed_trials(args: list[str], prefix: str = "sbgrasp_bench_") -> dict:
+    """``sbgrasp trials ARGS --out TMP --no-report`` in a fresh process, timed from its launch:
+    ``t0`` (launch, epoch s), ``wall_s``, the run's ``config`` and its ``rows`` / ``attempts``.
+    Shared with ``bench_ray.py``."""
+    out = Path(tempfile.mkdtemp(prefix=prefix)) / "run"
+    cmd = [sys.executable, "-m", "sbgrasp.cli", "trials", *args, "--out", str(out), "--no-report"]
     env = {**os.environ, "SBGRASP_PROGRESS": "0"}
     t0 = time.time()
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     wall = time.time() - t0
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed: {proc.stderr.strip().splitlines()[-1:]}")
-    cfg = json.loads((out / "config.json").read_text())
-    rows = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines() if line.strip()]
-    attempts = [json.loads(line) for line in (out / "attempts.jsonl").read_text().splitlines() if line.strip()]
+
+    def jsonl(name: str) -> list[dict]:
+        return [json.loads(line) for line in (out / name).read_text().splitlines() if line.strip()]
+
+    return {"t0": t0, "wall_s": wall, "config": json.loads((out / "config.json").read_text()),
+            "rows": jsonl("trials.jsonl"), "attempts": jsonl("attempts.jsonl")}
+
+
+def cli_run(kind: str, detector: str, workers: int, trials: int | None = None, scenes: int | None = None,
+            video: str = "none", extra: list[str] | None = None) -> dict:
+    """One ``sbgrasp trials`` run in a fresh process: wall time, start-up and its parts."""
+    args = [kind, "--detector", detector, "--workers", str(workers), "--video", video]
+    if trials is not None:
+        args += ["--trials", str(trials)]
+    if scenes is not None:
+        args += ["--scenes", str(scenes)]
+    run = timed_trials(args + (extra or []))
+    t0, wall, cfg, rows, attempts = run["t0"], run["wall_s"], run["config"], run["rows"], run["attempts"]
     first = min(r["started_at"] for r in rows)
     last_end = max(r["started_at"] + r["wall_s"] for r in rows)
     busy = [sum(r["wall_s"] for r in rows if r.get("worker_pid") == pid) for pid in {r.get("worker_pid") for r in rows}]

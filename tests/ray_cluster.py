@@ -221,43 +221,33 @@ class LoopbackCluster:
                 pass
         p.wait(timeout=30)
 
-    def remote_peers(self) -> list[str]:
-        """``pid name local -> remote`` of every inet connection of the cluster's processes whose
-        remote or local address is not loopback (listening sockets excepted): none is expected."""
+    def _connections(self, kind: str):
+        """``(pid, process name, connection)`` for every ``kind`` socket of the cluster's processes."""
         psutil = _psutil()
-        out = []
         for name in self.procs:
             for pid in self.node_pids(name):
                 try:
                     proc = psutil.Process(pid)
-                    conns = proc.net_connections(kind="inet")
+                    conns = proc.net_connections(kind=kind)
                     title = proc.name()
                 except (psutil.NoSuchProcess, psutil.AccessDenied):
                     continue
                 for c in conns:
-                    if not c.raddr:
-                        continue
-                    if not (_loopback(c.raddr.ip) and _loopback(c.laddr.ip)):
-                        out.append(f"{pid} {title} {c.laddr.ip}:{c.laddr.port} -> {c.raddr.ip}:{c.raddr.port}")
-        return out
+                    yield pid, title, c
+
+    def remote_peers(self) -> list[str]:
+        """``pid name local -> remote`` of every inet connection of the cluster's processes whose
+        remote or local address is not loopback (listening sockets excepted): none is expected."""
+        return [f"{pid} {title} {c.laddr.ip}:{c.laddr.port} -> {c.raddr.ip}:{c.raddr.port}"
+                for pid, title, c in self._connections("inet")
+                if c.raddr and not (_loopback(c.raddr.ip) and _loopback(c.laddr.ip))]
 
     def foreign_listeners(self) -> list[str]:
         """``pid name address:port`` of every listening TCP socket of the cluster's processes on an
         address other than loopback (a wildcard address counts): none is expected."""
-        psutil = _psutil()
-        out = []
-        for name in self.procs:
-            for pid in self.node_pids(name):
-                try:
-                    proc = psutil.Process(pid)
-                    conns = proc.net_connections(kind="tcp")
-                    title = proc.name()
-                except (psutil.NoSuchProcess, psutil.AccessDenied):
-                    continue
-                for c in conns:
-                    if c.status == psutil.CONN_LISTEN and not _loopback(c.laddr.ip):
-                        out.append(f"{pid} {title} {c.laddr.ip}:{c.laddr.port}")
-        return out
+        listen = _psutil().CONN_LISTEN
+        return [f"{pid} {title} {c.laddr.ip}:{c.laddr.port}" for pid, title, c in self._connections("tcp")
+                if c.status == listen and not _loopback(c.laddr.ip)]
 
     def logs(self, tail_chars: int = 3000) -> str:
         parts = []
