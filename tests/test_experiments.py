@@ -12,11 +12,11 @@ from sbgrasp.experiments.spec import SpecError, load_spec
 from sbgrasp.trials.protocol import builtin_protocol
 
 
-def _run(root, run_id, protocol, detector, p, overrides=None):
+def _run(root, run_id, protocol, detector, p, overrides=None, n_trials=30):
     proto = builtin_protocol(protocol)
     if overrides:
         proto = proto.with_overrides(**{s: {**getattr(proto, s), **v} for s, v in overrides.items()})
-    n = proto.scenes if proto.kind == "clutter" else 30
+    n = proto.scenes if proto.kind == "clutter" else n_trials
     d = write_synthetic_run(root / "results" / run_id, kind=proto.kind, n_trials=n, detector=detector, p_success=p)
     cfg = json.loads((d / "config.json").read_text())
     cfg["protocol"] = proto.to_dict()
@@ -173,3 +173,30 @@ def test_committed_clutter_gain_analysis_matches_its_runs(tmp_path):
                    capture_output=True, cwd=root)
     committed = root / "docs" / "results" / "analysis" / "clutter_gain.md"
     assert out.read_text() == committed.read_text(), "re-run scripts/clutter_gain.py --out " + str(committed)
+
+
+def test_a_comparison_across_cells_names_both_protocols(root):
+    spec = _spec(root)
+    raw = json.loads(spec.path.read_text())
+    raw["runs"].append({"id": "i_base_real", "protocol": "isolated_test_realistic", "detector": "baseline"})
+    raw["planned"].append(["i_base", "i_base_real"])
+    spec.path.write_text(json.dumps(raw))
+    _run(root, "i_base_real", "isolated_test_realistic", "baseline", 0.5, n_trials=240)
+    r = render(load_spec(spec.path), plots=False)
+    assert "| baseline vs baseline | isolated -> isolated_test_realistic |" in r.files["table.md"]
+    # the README line against the baseline leaves the same-detector comparison out
+    assert "baseline isolated SR" not in r.headline and "full isolated SR" in r.headline
+
+
+def test_the_throughput_block_states_every_figure_beside_its_goal():
+    from sbgrasp.experiments.render import THROUGHPUT, render_throughput
+    from sbgrasp.paths import repository_root
+
+    md = render_throughput(repository_root() / THROUGHPUT)
+    rows = [line for line in md.splitlines() if line.startswith("| ") and "---" not in line][1:]
+    goals = {r.split(" | ")[0]: r.split(" | ")[2] for r in rows}
+    assert any(k.startswith("| isolated trial") and v == "<= 0.35 s" for k, v in goals.items())
+    assert any(k.startswith("| clutter scene") and v == "<= 6 s" for k, v in goals.items())
+    assert any(k.startswith("| start-up") and v == "<= 1.5 s" for k, v in goals.items())
+    assert any(k.startswith("| 1 -> 2 workers") and v == ">= x1.8" for k, v in goals.items())
+    assert "python benchmarks/bench_trials.py" in md

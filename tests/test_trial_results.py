@@ -376,3 +376,23 @@ def test_loading_a_packed_run_leaves_it_packed(tmp_path):
     subprocess.run([sys.executable, str(script), "--pack", str(d)], check=True, capture_output=True)
     summarize(load_run(d))
     assert not (d / "attempts.jsonl").exists() and (d / "attempts.jsonl.gz").is_file()
+
+
+def test_dropping_timings_keeps_every_other_field_of_every_attempt(tmp_path):
+    """``sanitize_runs.py --pack --drop-timings``: the attempt rows lose only ``timings_s``."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from synthetic_runs import write_synthetic_run
+
+    from sbgrasp.trials.results import load_run
+
+    d = write_synthetic_run(tmp_path / "r", kind="clutter", n_trials=3)
+    before = load_run(d)
+    assert all("timings_s" in a for a in before.attempts)
+    script = Path(__file__).resolve().parents[1] / "scripts" / "sanitize_runs.py"
+    subprocess.run([sys.executable, str(script), "--pack", "--drop-timings", str(d)], check=True, capture_output=True)
+    after = load_run(d)
+    assert after.trials == before.trials
+    assert after.attempts == [{k: v for k, v in a.items() if k != "timings_s"} for a in before.attempts]
