@@ -460,6 +460,7 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
 
     ev = load_for_evaluation("baseline", weights=tiny_weights["baseline"]).inner
     assert ev.fit_width is False and ev.upright_power == 0.0 and ev.all_seeds and ev.thin_parts is False
+    assert ev.centre_closing is False and ev.snap_upright_deg == 0.0 and ev.top_anchor is False
 
 
 def test_can_steps_are_options_recorded_in_the_settings_and_counted(observation, tiny_weights):

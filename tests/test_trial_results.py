@@ -396,3 +396,42 @@ def test_dropping_timings_keeps_every_other_field_of_every_attempt(tmp_path):
     after = load_run(d)
     assert after.trials == before.trials
     assert after.attempts == [{k: v for k, v in a.items() if k != "timings_s"} for a in before.attempts]
+
+
+def test_rounding_keeps_six_significant_digits_and_every_other_value(tmp_path):
+    """``sanitize_runs.py --pack --round``: floats keep 6 significant digits, everything else
+    (integers, strings, booleans, None, the epoch ``started_at``) reads back as written."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from synthetic_runs import write_synthetic_run
+
+    from sbgrasp.trials.results import load_run
+
+    d = write_synthetic_run(tmp_path / "r", kind="clutter", n_trials=3)
+    before = load_run(d)
+    script = Path(__file__).resolve().parents[1] / "scripts" / "sanitize_runs.py"
+    subprocess.run([sys.executable, str(script), "--pack", "--round", str(d)], check=True, capture_output=True)
+    after = load_run(d)
+
+    def same(a, b, key=""):
+        if isinstance(a, float) and key != "started_at":
+            assert isinstance(b, float) and b == pytest.approx(a, rel=5e-6, abs=0.0), (key, a, b)
+        elif isinstance(a, dict):
+            assert isinstance(b, dict) and a.keys() == b.keys(), key
+            for k in a:
+                same(a[k], b[k], k)
+        elif isinstance(a, list):
+            assert isinstance(b, list) and len(a) == len(b), key
+            for x, y in zip(a, b):
+                same(x, y, key)
+        else:
+            assert a == b and type(a) is type(b), (key, a, b)
+
+    assert len(after.attempts) == len(before.attempts) and len(after.trials) == len(before.trials)
+    for x, y in zip(before.attempts + before.trials, after.attempts + after.trials):
+        same(x, y)
+    floats = [v for a in after.attempts for v in (a.get("grasp") or []) if isinstance(v, float)]
+    assert floats and all(float(f"{v:.6g}") == v for v in floats)
+    assert any(float(f"{v:.6g}") != v for a in before.attempts for v in (a.get("grasp") or []))  # it did round
