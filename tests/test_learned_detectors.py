@@ -164,7 +164,7 @@ def test_detect_cli_writes_grasps_and_picture(tiny_weights, observation, tmp_pat
     info = run_detect("full", tmp_path / "out", observation=str(f), top=10)
     g = load_grasps(tmp_path / "out" / "grasps.npy")
     _check(g)
-    assert info["grasps"] == len(g) <= 10
+    assert info["grasps"] == len(g) > 0 and info["top"] == min(10, len(g))  # every grasp saved, 10 drawn
     from PIL import Image
 
     im = np.asarray(Image.open(tmp_path / "out" / "grasps.png"))
@@ -291,17 +291,18 @@ def test_learned_detector_counts_and_one_grasp_per_seed(observation, tiny_weight
 def test_lazy_candidate_checks_equal_checking_every_candidate(observation, tiny_weights):
     """Per seed the best-ranked candidate that survives fit, table test and CD: checking lazily
     (each seed's best first, then the next of the seeds that failed) gives what fitting and
-    checking all candidates and keeping each seed's best does, with fewer candidates checked."""
-    from sbgrasp.detectors.learned import _clouds, fit_above_table, FG_HEIGHT_M, MARGIN_M, TABLE_BAND_M
+    checking all candidates and keeping each seed's best does, with fewer candidates checked (the
+    can steps off: the reference below has none of them)."""
+    from sbgrasp.detectors.learned import CAN_STEPS_OFF, _clouds, fit_above_table, FG_HEIGHT_M, MARGIN_M, TABLE_BAND_M
     from sbgrasp.grasp import SCORE
     from sbgrasp.nn.collision import JawFit, ModelFreeCollisionDetector
     from sbgrasp.nn.decode import best_per_seed
 
     inp = _inp(observation)
     _, cd_cloud = _clouds(inp, FG_HEIGHT_M, MARGIN_M, TABLE_BAND_M)
-    det = _detector("full", tiny_weights).inner
+    det = _detector("full", tiny_weights, **CAN_STEPS_OFF).inner
     rng = np.random.default_rng(0)
-    base = _detector("full", tiny_weights, collision_detection=False).inner.detect(inp)
+    base = _detector("full", tiny_weights, collision_detection=False, **CAN_STEPS_OFF).inner.detect(inp)
     assert len(base) >= 20
     # synthetic candidates: 4 per seed around the detector's own grasps, random scores, widths
     # and depths, so that some seeds lose their best candidate to the checks and some lose all
@@ -463,15 +464,21 @@ def test_upright_power_prefers_upright_hands_and_fit_width_narrows_the_opening(o
     assert ev.centre_closing is False and ev.snap_upright_deg == 0.0 and ev.top_anchor is False
 
 
-def test_can_steps_are_options_recorded_in_the_settings_and_counted(observation, tiny_weights):
-    """centre_closing / snap_upright_deg / top_anchor: off by default, validated, recorded, and
-    when on they move candidates (counted in last_counts) and still return valid grasps."""
+def test_can_steps_are_on_by_default_validated_recorded_and_counted(observation, tiny_weights):
+    """centre_closing / snap_upright_deg / top_anchor: on by default (the centring only where the
+    jaw fit is "center", which it needs), validated, recorded; they move candidates (counted in
+    last_counts) and still return valid grasps, and switched off they give other grasps."""
+    from sbgrasp.detectors.learned import SNAP_UPRIGHT_DEG, TOP_ANCHOR
+
     s = _detector("baseline", tiny_weights).inner.settings()
-    assert s["centre_closing"] is False and s["snap_upright_deg"] == 0.0 and s["top_anchor"] is False
+    assert s["centre_closing"] is True and s["snap_upright_deg"] == SNAP_UPRIGHT_DEG == 10.0
+    assert s["top_anchor"] == TOP_ANCHOR == "deep"
+    for fit in (True, False):  # the default centring follows the jaw fit; asked for, it is refused
+        assert _detector("baseline", tiny_weights, fit_width=fit).inner.centre_closing is False
+        with pytest.raises(ValueError, match="centre_closing needs"):
+            _detector("baseline", tiny_weights, centre_closing=True, fit_width=fit)
     with pytest.raises(ValueError, match="centre_closing"):
         _detector("baseline", tiny_weights, centre_closing="yes")
-    with pytest.raises(ValueError, match="centre_closing needs"):
-        _detector("baseline", tiny_weights, centre_closing=True, fit_width=True)
     with pytest.raises(ValueError, match="snap_upright_deg"):
         _detector("baseline", tiny_weights, snap_upright_deg=45.0)
     with pytest.raises(ValueError, match="top_anchor"):
@@ -485,8 +492,11 @@ def test_can_steps_are_options_recorded_in_the_settings_and_counted(observation,
     assert c["kept_unmoved"] <= c["checked"]
     s = det.settings()
     assert s["centre_closing"] is True and s["snap_upright_deg"] == 10.0 and s["top_anchor"] is True
-    plain = _detector("baseline", tiny_weights).inner.detect(inp)
+    off = _detector("baseline", tiny_weights, centre_closing=False, snap_upright_deg=0.0, top_anchor=False).inner
+    plain = off.detect(inp)
+    assert "centred" not in off.last_counts and "anchored" not in off.last_counts
     assert not np.array_equal(plain, g)
+    _check(_detector("baseline", tiny_weights).inner.detect(inp))
 
 
 def test_obs_cluster_caps_reach_the_mean_shift_and_are_recorded(observation, tiny_weights, monkeypatch):

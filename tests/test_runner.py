@@ -257,3 +257,38 @@ def test_resume_on_a_machine_that_rounds_differently_warns_and_records_it(tmp_pa
     assert "floating point differs" in err and "SOME_OTHER_CPU" in err
     resumed = json.loads((out / "config.json").read_text())["resumes"][-1]
     assert resumed["numerics"]["numpy_simd"] != "SOME_OTHER_CPU"
+
+
+def test_a_resume_with_other_detector_settings_is_refused_by_name():
+    """``detector_setting_changes``: keywords, shared settings, the weights' sha256 and, for a
+    learned detector, the can steps a run made before them ran without."""
+    from sbgrasp.trials.runner import detector_setting_changes
+
+    old = {"name": "baseline", "kwargs": {}, "settings": {"upright_power": 8.0, "weights": {"path": "a", "sha256": "x"}}}
+    same = {"name": "baseline", "kwargs": {}, "settings": {"upright_power": 8.0, "weights": {"path": "b", "sha256": "x"},
+                                                          "centre_closing": False, "snap_upright_deg": 0.0,
+                                                          "top_anchor": False}}
+    assert detector_setting_changes(old, same) == []
+    now = {**same, "settings": {**same["settings"], "centre_closing": True, "top_anchor": "deep"}}
+    assert detector_setting_changes(old, now) == ["centre_closing: False -> True", "top_anchor: False -> 'deep'"]
+    moved = {**same, "settings": {**same["settings"], "weights": {"path": "a", "sha256": "y"}}}
+    assert detector_setting_changes(old, moved) == ["weights: 'x' -> 'y'"]
+    kw = {**same, "kwargs": {"upright_power": 0.0}, "settings": {**same["settings"], "upright_power": 0.0}}
+    assert detector_setting_changes(old, kw) == ["upright_power: '<not passed>' -> 0.0"]
+    assert detector_setting_changes({"name": "antipodal"}, {"name": "antipodal", "kwargs": {}}) == []
+
+
+def test_resuming_a_run_with_other_detector_settings_raises_before_any_trial(tmp_path):
+    """A run made with one setting is not continued with another (here a keyword of a plugin)."""
+    import json
+
+    from sbgrasp.trials.protocol import resolve_protocol
+
+    out = tmp_path / "run"
+    out.mkdir()
+    proto = resolve_protocol("isolated")
+    (out / "config.json").write_text(json.dumps({
+        "protocol": proto.to_dict(),
+        "detector": {"name": "antipodal", "kwargs": {"top_k": 5}, "privileged": False}}))
+    with pytest.raises(ValueError, match="other settings"):
+        run_trials(proto, "antipodal", RunOptions(out_dir=str(out), resume=True, limit=1, report=False, progress=False))

@@ -159,23 +159,26 @@ def flat_key():
 def test_shipped_baseline_grasps_a_flat_key_from_above_only_with_thin_parts(flat_key):
     """Before thin parts every learned detector returned nothing on a flat key (6 of 9 isolated
     key trials ``no_grasp``); now its best grasps come straight down, fingertips just above the
-    table, centred on the key."""
-    from sbgrasp.detectors.learned import TABLE_CLEARANCE_M, _world_grasps
+    table, centred on the key: across it with the can steps off (the thin-part step alone); with
+    the shipped can steps the snapped hands rank first, still straight down on the key."""
+    from sbgrasp.detectors.learned import CAN_STEPS_OFF, TABLE_CLEARANCE_M, _world_grasps
     from sbgrasp.detectors.registry import load_detector
 
     inp, key = flat_key
-    assert len(load_detector("baseline", thin_parts=False).detect(inp)) == 0
-    det = load_detector("baseline")
-    g = det.detect(inp)
-    assert len(g) >= 5 and det.inner.last_counts["thin"] > 0
-    top = g[:5]
-    _, R, t = _world_grasps(top, inp)
-    np.testing.assert_allclose(R[:, :, 0], np.tile([0.0, 0.0, -1.0], (len(top), 1)), atol=1e-9)
-    tips = t + top[:, 3:4] * R[:, :, 0]
-    np.testing.assert_allclose(tips[:, 2], inp.workspace_min_m[2] + TABLE_CLEARANCE_M, atol=1e-6)
     centre = np.asarray(key.T_world_obj)[:3, 3]
-    assert np.all(np.linalg.norm(t[:, :2] - centre[:2], axis=1) < 0.035)   # on the key (60 x 25 mm)
-    assert np.all(top[:, 1] < 0.07)                                           # across it, not along
+    assert len(load_detector("baseline", thin_parts=False, **CAN_STEPS_OFF).detect(inp)) == 0
+    for kwargs in (CAN_STEPS_OFF, {}):
+        det = load_detector("baseline", **kwargs)
+        g = det.detect(inp)
+        assert len(g) >= 5 and det.inner.last_counts["thin"] > 0
+        top = g[:5]
+        _, R, t = _world_grasps(top, inp)
+        np.testing.assert_allclose(R[:, :, 0], np.tile([0.0, 0.0, -1.0], (len(top), 1)), atol=1e-9)
+        tips = t + top[:, 3:4] * R[:, :, 0]
+        np.testing.assert_allclose(tips[:, 2], inp.workspace_min_m[2] + TABLE_CLEARANCE_M, atol=1e-6)
+        assert np.all(np.linalg.norm(t[:, :2] - centre[:2], axis=1) < 0.035)   # on the key (60 x 25 mm)
+        if kwargs == CAN_STEPS_OFF:
+            assert np.all(top[:, 1] < 0.07)                                       # across it, not along
 
 
 def test_thin_parts_place_the_crop_only_where_nothing_taller_stands():

@@ -27,7 +27,8 @@ fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.0
 ``cluster_max_seeds`` / ``cluster_max_votes`` (OBS: the mean shift's seed and vote caps; default
 ``CLUSTER_MAX_SEEDS`` = 256, or the seg net's ``ms_max_seeds`` if lower, / ``CLUSTER_MAX_VOTES`` = 2048),
 ``thin_parts`` (default True: parts lower than the table noise lets single points show, below),
-``centre_closing`` / ``snap_upright_deg`` / ``top_anchor`` (the can steps, below; default off).
+``centre_closing`` / ``snap_upright_deg`` / ``top_anchor`` (the can steps, below; default on:
+``CENTRE_CLOSING`` where ``fit_width="center"``, ``SNAP_UPRIGHT_DEG`` = 10, ``TOP_ANCHOR`` = ``"deep"``).
 ``settings()`` returns them all, as the trial runner records them.
 
 **Can steps** (issue 28: on ``isolated_cans`` the networks' grasps closed on off-centre chords,
@@ -67,7 +68,7 @@ Grasps: per kept seed (top view = argmax of view score x ``upright ** upright_po
 candidate per depth bin (``nn.decode``); then
 
 -. **thin parts**: a candidate on a thin part comes from straight above, across the part (above);
--. the **can steps** (above): upright snap, then the closing line centred (off by default);
+-. the **can steps** (above): upright snap, then the closing line centred;
 0. the **jaw fit** (``fit_width``): opening = span of the points in the jaws' reach + 2 x
    ``fit_clearance_m``, grasp point moved to the middle of the span (``"center"``); then, with
    ``top_anchor``, the grasp point moved back to the top of what the jaws close on;
@@ -123,6 +124,13 @@ CENTRE_TOL_M = 0.003        # ... whose span is within this of the widest (metre
 CENTRE_MIN_POINTS = 4       # ... counting offsets whose jaw band holds at least this many points;
 CENTRE_MIN_CLEARANCE_M = 0.005  # a widest section that leaves less than this per side of the stroke: rejected
 CENTRE_GAP_M = 0.008        # a gap this wide across the closing line ends the part (the sampler's gap_m)
+#: the can steps' defaults (chosen on the dev protocols isolated_cans, isolated_gss_108, isolated_shapes
+#: and clutter_30; docs/guide/detectors.md#can-steps): the closing line centred on the part's widest
+#: section (where the jaw fit is "center"), hands within 10 degrees of straight down made straight
+#: down, and the fingertips 4 cm below the top of what the jaws close on
+CENTRE_CLOSING = True
+SNAP_UPRIGHT_DEG = 10.0
+TOP_ANCHOR = "deep"
 
 _MODEL_CACHE: dict = {}
 
@@ -561,6 +569,29 @@ def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m
     return g, rise
 
 
+#: the can steps' settings as a run made before they existed ran them: off
+CAN_STEPS_OFF = {"centre_closing": False, "snap_upright_deg": 0.0, "top_anchor": False}
+
+
+def can_step_settings(kwargs: dict | None = None, recorded: dict | None = None) -> dict:
+    """The can steps' settings: as a learned detector built with ``kwargs`` records them (the
+    defaults, the centring only where ``fit_width`` is ``"center"``), or, with ``recorded``, as a
+    run's recorded detector settings hold them (absent keys: :data:`CAN_STEPS_OFF`, the code before
+    the steps). Values normalised (bool, float, ``"deep"``) so that the two compare."""
+    if recorded is not None:
+        got = {k: recorded.get(k, v) for k, v in CAN_STEPS_OFF.items()}
+    else:
+        kw = dict(kwargs or {})
+        centre = kw.get("centre_closing")
+        if centre is None:
+            centre = CENTRE_CLOSING and kw.get("fit_width", "center") == "center"
+        got = {"centre_closing": centre, "snap_upright_deg": kw.get("snap_upright_deg", SNAP_UPRIGHT_DEG),
+               "top_anchor": kw.get("top_anchor", TOP_ANCHOR)}
+    anchor = got["top_anchor"]
+    return {"centre_closing": bool(got["centre_closing"]), "snap_upright_deg": float(got["snap_upright_deg"]),
+            "top_anchor": anchor if anchor == "deep" else bool(anchor)}
+
+
 class LearnedDetector:
     """A trained grasp model behind the detector protocol (see the module docstring)."""
 
@@ -573,7 +604,8 @@ class LearnedDetector:
                  fit_width: bool | str = "center", upright_power: float = UPRIGHT_POWER,
                  fit_clearance_m: float = FIT_CLEARANCE_M, cluster_max_seeds: int | None = None,
                  cluster_max_votes: int = CLUSTER_MAX_VOTES, thin_parts: bool = True,
-                 centre_closing: bool = False, snap_upright_deg: float = 0.0, top_anchor: bool = False):
+                 centre_closing: bool | None = None, snap_upright_deg: float = SNAP_UPRIGHT_DEG,
+                 top_anchor: bool | str = TOP_ANCHOR):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -624,6 +656,8 @@ class LearnedDetector:
         if not isinstance(thin_parts, (bool, np.bool_)):
             raise ValueError(f"thin_parts must be true or false, got {thin_parts!r}")
         self.thin_parts = bool(thin_parts)
+        if centre_closing is None:  # the default: on where the jaw fit can refit the moved jaws
+            centre_closing = CENTRE_CLOSING and fit_width == "center"
         if not isinstance(centre_closing, (bool, np.bool_)):
             raise ValueError(f"centre_closing must be true or false, got {centre_closing!r}")
         if centre_closing and fit_width != "center":

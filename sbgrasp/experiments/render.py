@@ -40,6 +40,28 @@ class Rendered:
 # --------------------------------------------------------------------------- checks
 
 
+def _detector_setting_problems(run: RunSpec, det: dict, rel: str) -> list[str]:
+    """What in the run's recorded detector differs from the spec's: each of its ``detector_kwargs``
+    (as the run passed them), and for a learned detector the can steps, which the spec implies
+    (its keywords over today's defaults) and the run recorded (absent: off, runs made before them)."""
+    from sbgrasp.detectors.learned import CAN_STEPS_OFF, LEARNED_DETECTORS, can_step_settings
+
+    problems = []
+    passed = det.get("kwargs") or {}
+    for k, v in sorted(run.detector_kwargs.items()):
+        if k in CAN_STEPS_OFF and run.detector.partition("@")[0] in LEARNED_DETECTORS:
+            continue  # compared below, as recorded (a run before the steps passed none)
+        if passed.get(k, "<not passed>") != v:
+            problems.append(f"{run.id}: {rel} ran with {k}={passed.get(k, '<not passed>')!r}, the spec says {v!r}")
+    if run.detector.partition("@")[0] in LEARNED_DETECTORS and det.get("settings"):  # (a remote one records none)
+        want = can_step_settings(run.detector_kwargs)
+        got = can_step_settings(recorded=det.get("settings") or {})
+        for k in sorted(k for k in want if want[k] != got[k]):
+            problems.append(f"{run.id}: {rel} ran the can step {k}={got[k]!r}, the spec implies {want[k]!r} "
+                            f"(give it as detector_kwargs when the run predates today's default)")
+    return problems
+
+
 def check_run(spec: ExperimentSpec, run: RunSpec, catalogue=None) -> tuple[object | None, list[str]]:
     """``(RunData or None, problems)``: the run loaded, and what keeps it from standing behind the
     table (missing, unfinished, errored trials, another protocol / detector / weights)."""
@@ -68,6 +90,7 @@ def check_run(spec: ExperimentSpec, run: RunSpec, catalogue=None) -> tuple[objec
     got = ((det.get("settings") or {}).get("weights") or {}).get("sha256")
     if sha and got != sha:
         problems.append(f"{run.id}: weights {got} in {rel}, the spec names {sha}")
+    problems += _detector_setting_problems(run, det, rel)
     if catalogue is None:
         from sbgrasp.catalogue import load_catalogue
 

@@ -76,6 +76,30 @@ def environment_config(protocol: Protocol) -> dict:
     return cfg
 
 
+def detector_setting_changes(old: dict, new: dict) -> list[str]:
+    """What a resumed run's detector would change: ``"key: old -> new"`` for every keyword passed
+    and every recorded setting the two records share (the weights by their sha256), and for a
+    learned detector the can steps (absent from a run made before them: off). Empty: the same."""
+    from sbgrasp.detectors.learned import LEARNED_DETECTORS, can_step_settings
+
+    out = []
+    ok, nk = old.get("kwargs") or {}, new.get("kwargs") or {}
+    for k in sorted(set(ok) | set(nk)):
+        if ok.get(k, "<not passed>") != nk.get(k, "<not passed>"):
+            out.append(f"{k}: {ok.get(k, '<not passed>')!r} -> {nk.get(k, '<not passed>')!r}")
+    os_, ns = old.get("settings") or {}, new.get("settings") or {}
+    for k in sorted(set(os_) & set(ns)):
+        a, b = os_[k], ns[k]
+        if k == "weights" and isinstance(a, dict) and isinstance(b, dict):
+            a, b = a.get("sha256"), b.get("sha256")
+        if a != b and k not in ok and k not in nk:  # a keyword passed is reported once, above
+            out.append(f"{k}: {a!r} -> {b!r}")
+    if str(new.get("name", "")).partition("@")[0] in LEARNED_DETECTORS and ns:
+        a, b = can_step_settings(recorded=os_), can_step_settings(recorded=ns)
+        out += [f"{k}: {a[k]!r} -> {b[k]!r}" for k in a if a[k] != b[k] and k not in os_]
+    return out
+
+
 def run_trials(protocol: Protocol, detector: str, options: RunOptions) -> dict:
     """Run (or resume) a protocol with a detector; returns the summary dict."""
     from sbgrasp.catalogue import load_catalogue
@@ -181,6 +205,10 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
                  and bool(old_detector.get("remote")))
         if old_protocol != config["protocol"] or (old_detector.get("name") != detector and not moved):
             raise ValueError(f"cannot resume {out}: it holds a run of a different protocol or detector")
+        changed = detector_setting_changes(old_detector, detector_config)
+        if changed:
+            raise ValueError(f"cannot resume {out}: its detector ran with other settings ({'; '.join(changed)}); "
+                             "pass the run's settings as --detector-arg, or start a new run")
         if bool(old.get("attribute_failures", False)) != options.attribute_failures:
             raise ValueError(f"cannot resume {out}: it was run {'with' if old.get('attribute_failures') else 'without'} "
                              "--attribute-failures; resume it the same way")
