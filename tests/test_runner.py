@@ -292,3 +292,36 @@ def test_resuming_a_run_with_other_detector_settings_raises_before_any_trial(tmp
         "detector": {"name": "antipodal", "kwargs": {"top_k": 5}, "privileged": False}}))
     with pytest.raises(ValueError, match="other settings"):
         run_trials(proto, "antipodal", RunOptions(out_dir=str(out), resume=True, limit=1, report=False, progress=False))
+
+
+def test_source_state_ignores_the_tables_an_experiment_run_renders(tmp_path):
+    """A checkout whose only changes are documentation or rendered tables is not dirty; a changed
+    module is. (``experiments run`` renders its tables into the checkout after its runs.)"""
+    import shutil
+
+    import sbgrasp.trials.runner as runner
+
+    if shutil.which("git") is None:
+        pytest.skip("git is not installed")
+    repo = tmp_path / "repo"
+    (repo / "sbgrasp" / "trials").mkdir(parents=True)
+    (repo / "docs" / "results").mkdir(parents=True)
+    fake = repo / "sbgrasp" / "trials" / "runner.py"
+    fake.write_text("x = 1\n")
+    (repo / "docs" / "results" / "table.md").write_text("a\n")
+    (repo / "README.md").write_text("a\n")
+    git = ["git", "-C", str(repo), "-c", "user.email=t@t", "-c", "user.name=t"]
+    subprocess.run(git + ["init", "-q"], check=True)
+    subprocess.run(git + ["add", "-A"], check=True)
+    subprocess.run(git + ["commit", "-qm", "x"], check=True)
+    here = Path(runner.__file__)
+    try:
+        runner.__file__ = str(fake)
+        assert runner.source_state()["dirty"] is False
+        (repo / "docs" / "results" / "table.md").write_text("b\n")
+        (repo / "README.md").write_text("b\n")
+        assert runner.source_state()["dirty"] is False
+        fake.write_text("x = 2\n")
+        assert runner.source_state()["dirty"] is True
+    finally:
+        runner.__file__ = str(here)

@@ -305,10 +305,17 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
     return summary
 
 
+#: tracked paths whose changes cannot change a trial: the documentation, and what
+#: ``sbgrasp experiments run`` / ``render`` write into the checkout (tables, plots, README blocks)
+SOURCE_STATE_IGNORED = ("docs", "README.md", "CHANGELOG.md")
+
+
 def source_state() -> dict | None:
     """The git commit sbgrasp runs from and whether its tracked files differ from it
-    (``{"commit": sha, "dirty": bool}``), or None outside a git checkout (an installed wheel):
-    what a test protocol's run records to show which frozen state it judged."""
+    (``{"commit": sha, "dirty": bool}``; changes under :data:`SOURCE_STATE_IGNORED` do not count,
+    so the tables an experiment run renders do not mark the runs after it), or None outside a
+    git checkout (an installed wheel): what a test protocol's run records to show which frozen
+    state it judged."""
     import subprocess
 
     root = Path(__file__).resolve().parents[2]
@@ -317,7 +324,8 @@ def source_state() -> dict | None:
     try:
         commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
                                 timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--", ".",
+                                *(f":(exclude){p}" for p in SOURCE_STATE_IGNORED)],
                                capture_output=True, text=True, timeout=10, check=True).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return None
