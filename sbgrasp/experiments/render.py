@@ -41,25 +41,11 @@ class Rendered:
 
 
 def _detector_setting_problems(run: RunSpec, det: dict, rel: str) -> list[str]:
-    """What in the run's recorded detector differs from the spec's: each of its ``detector_kwargs``
-    (as the run passed them), and for a learned detector the can steps, which the spec implies
-    (its keywords over today's defaults) and the run recorded (absent: off, runs made before them)."""
-    from sbgrasp.detectors.learned import CAN_STEPS_OFF, LEARNED_DETECTORS, can_step_settings
+    """What in the run's recorded detector differs from the spec's
+    (:func:`sbgrasp.trials.compare.recorded_detector_differences`), each prefixed with the run."""
+    from sbgrasp.trials.compare import recorded_detector_differences
 
-    problems = []
-    passed = det.get("kwargs") or {}
-    for k, v in sorted(run.detector_kwargs.items()):
-        if k in CAN_STEPS_OFF and run.detector.partition("@")[0] in LEARNED_DETECTORS:
-            continue  # compared below, as recorded (a run before the steps passed none)
-        if passed.get(k, "<not passed>") != v:
-            problems.append(f"{run.id}: {rel} ran with {k}={passed.get(k, '<not passed>')!r}, the spec says {v!r}")
-    if run.detector.partition("@")[0] in LEARNED_DETECTORS and det.get("settings"):  # (a remote one records none)
-        want = can_step_settings(run.detector_kwargs)
-        got = can_step_settings(recorded=det.get("settings") or {})
-        for k in sorted(k for k in want if want[k] != got[k]):
-            problems.append(f"{run.id}: {rel} ran the can step {k}={got[k]!r}, the spec implies {want[k]!r} "
-                            f"(give it as detector_kwargs when the run predates today's default)")
-    return problems
+    return [f"{run.id}: {rel} {d}" for d in recorded_detector_differences(run.detector, run.detector_kwargs, det)]
 
 
 def check_run(spec: ExperimentSpec, run: RunSpec, catalogue=None) -> tuple[object | None, list[str]]:
@@ -504,8 +490,9 @@ def _plot(runs: list, out: Path) -> None:
         ax.set_title(proto + (f"\n{variant}" if variant else ""), fontsize=8)
         ax.set_ylabel("SR (%)")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110, metadata={"Software": None})
+    from sbgrasp.trials.figures import save_figure_png
+
+    save_figure_png(fig, out, dpi=110)
     plt.close(fig)
 
 

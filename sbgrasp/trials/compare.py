@@ -76,6 +76,29 @@ def _with_cell_defaults(env: dict) -> dict:
 PROTOCOL_METADATA = ("description", "split", "chosen")
 
 
+def recorded_detector_differences(detector: str, kwargs: dict, recorded: dict) -> list[str]:
+    """How a run's recorded detector (``config.json``'s ``detector``) differs from ``detector``
+    built with ``kwargs``: each keyword as the run passed it, and for a learned detector the can
+    steps, which ``kwargs`` imply over today's defaults and the run recorded in its settings
+    (absent: off, a run made before them; a run that recorded no settings is not checked)."""
+    from sbgrasp.detectors.learned import CAN_STEPS_OFF, LEARNED_DETECTORS, can_step_settings
+
+    learned = detector.partition("@")[0] in LEARNED_DETECTORS
+    out = []
+    passed = recorded.get("kwargs") or {}
+    for k, v in sorted(kwargs.items()):
+        if k in CAN_STEPS_OFF and learned:
+            continue  # compared below, as recorded (a run before the steps passed none)
+        if passed.get(k, "<not passed>") != v:
+            out.append(f"ran with {k}={passed.get(k, '<not passed>')!r}, the spec says {v!r}")
+    if learned and recorded.get("settings"):
+        want = can_step_settings(kwargs)
+        got = can_step_settings(recorded=recorded["settings"])
+        out += [f"ran the can step {k}={got[k]!r}, the spec implies {want[k]!r} (give it as detector_kwargs "
+                "when the run predates today's default)" for k in sorted(want) if want[k] != got[k]]
+    return out
+
+
 def protocol_for_pairing(d: dict | None) -> dict:
     """The recorded protocol with the fields a run made before they existed filled in with their
     defaults, less :data:`PROTOCOL_METADATA` (a description does not change a trial)."""

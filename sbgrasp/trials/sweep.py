@@ -797,6 +797,8 @@ def write_plots(out: str | os.PathLike, sweep: dict) -> dict:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    from sbgrasp.trials.figures import save_figure_png
+
     out = Path(out)
     made = {}
     n_det = max(1, len(sweep["detectors"]))
@@ -834,8 +836,7 @@ def write_plots(out: str | os.PathLike, sweep: dict) -> dict:
         fig.text(0.01, 0.01, f"1 = {describe_harsh(f, sweep['harsh'].get(f))}"[:150], fontsize=6.5, color="0.35")
         fig.subplots_adjust(left=0.1, right=0.98, top=0.92, bottom=0.17)
         path = out / PLOTS_DIR / f"{f}.png"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, format="png")
+        save_figure_png(fig, path)
         fig.clear()
         made[f] = f"{PLOTS_DIR}/{f}.png"
     return made
