@@ -23,10 +23,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-SETS = {  # protocol -> (folder, split)
-    "clutter_30": ("docs/results/table3_dev", "dev: weights, stopping rule and settings chosen on it"),
-    "clutter_20": ("docs/results/table3_dev", "dev: read while weights and settings were judged"),
-    "clutter_test": ("docs/results/table3_test", "test: sealed, fresh seed"),
+#: protocol -> (folder, split, run-id suffix): every set with the detector settings the dev runs had
+#: (the can steps off; the test runs of that state are table3_test's ``*_csoff``)
+SETS = {
+    "clutter_30": ("docs/results/table3_dev", "dev: weights, stopping rule and settings chosen on it", ""),
+    "clutter_20": ("docs/results/table3_dev", "dev: read while weights and settings were judged", ""),
+    "clutter_test": ("docs/results/table3_test", "test: sealed, fresh seed", "_csoff"),
 }
 
 
@@ -34,7 +36,7 @@ def _scenes(folder: Path, protocol: str, det: str) -> dict:
     from sbgrasp.trials.results import load_run
     from sbgrasp.trials.summary import trial_units
 
-    run = load_run(folder / f"{protocol}_{det}", warn=False)
+    run = load_run(folder / f"{protocol}_{det}{SETS[protocol][2]}", warn=False)
     return {u["trial"]: u for u in trial_units(run)}
 
 
@@ -73,12 +75,13 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     lines = ["# The clutter gain across protocols", "",
              "Rendered by `python scripts/clutter_gain.py --out docs/results/analysis/clutter_gain.md` from the "
-             "committed runs of the dev and test tables.", "",
+             "committed runs of the dev and test tables, all with the learned detectors' can steps off "
+             "(the test rows: table3_test's `_csoff` runs), the settings the dev runs had.", "",
              "| B vs A | protocol | split | scenes | SR: B - A [95 % CI], p | SCR: B - A [95 % CI], p |",
              "|---|---|---|---|---|---|"]
     data = {}
     for b in ("full", "full+obs"):
-        for proto, (_, split) in SETS.items():
+        for proto, (_, split, _suffix) in SETS.items():
             rows = _paired(proto, "baseline", b)
             data[(b, proto)] = rows
             cells = []
