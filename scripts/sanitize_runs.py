@@ -49,19 +49,22 @@ def sanitize(run_dir: Path) -> bool:
     return changed
 
 
-def pack(run_dir: Path) -> bool:
-    """Gzip ``attempts.jsonl`` and ``trials.jsonl`` (deterministically: no name or time in the header)."""
+def _write_gz(path: Path, data: bytes) -> None:
+    """Gzip ``data`` to ``path`` deterministically (no name or time in the header)."""
     import gzip
 
+    with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", filename="", mtime=0, compresslevel=9) as gz:
+        gz.write(data)
+
+
+def pack(run_dir: Path) -> bool:
+    """Gzip ``attempts.jsonl`` and ``trials.jsonl`` (:func:`_write_gz`)."""
     done = False
     for name in ("attempts.jsonl", "trials.jsonl"):
         src = run_dir / name
         if not src.is_file():
             continue
-        data = src.read_bytes()
-        with open(run_dir / (name + ".gz"), "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", filename="",
-                                                                         mtime=0, compresslevel=9) as gz:
-            gz.write(data)
+        _write_gz(run_dir / (name + ".gz"), src.read_bytes())
         src.unlink()
         done = True
     import shutil
@@ -84,12 +87,8 @@ def _read_packed(path: Path) -> list[dict]:
 
 
 def _write_packed(path: Path, rows: list[dict]) -> None:
-    """Gzip ``rows`` as JSON lines to ``path`` deterministically (no name or time in the header)."""
-    import gzip
-
-    data = "".join(json.dumps(r) + "\n" for r in rows).encode()
-    with open(path, "wb") as raw, gzip.GzipFile(fileobj=raw, mode="wb", filename="", mtime=0, compresslevel=9) as gz:
-        gz.write(data)
+    """Gzip ``rows`` as JSON lines to ``path`` (:func:`_write_gz`)."""
+    _write_gz(path, "".join(json.dumps(r) + "\n" for r in rows).encode())
 
 
 def drop_timings(run_dir: Path) -> bool:
