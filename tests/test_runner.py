@@ -276,6 +276,15 @@ def test_a_resume_with_other_detector_settings_is_refused_by_name():
     kw = {**same, "kwargs": {"upright_power": 0.0}, "settings": {**same["settings"], "upright_power": 0.0}}
     assert detector_setting_changes(old, kw) == ["upright_power: '<not passed>' -> 0.0"]
     assert detector_setting_changes({"name": "antipodal"}, {"name": "antipodal", "kwargs": {}}) == []
+    # the defaults passed explicitly change nothing: the run made before the can steps ran them off
+    explicit = {**same, "kwargs": {"upright_power": 8.0, "centre_closing": False, "snap_upright_deg": 0.0,
+                                   "top_anchor": False}}
+    assert detector_setting_changes(old, explicit) == []
+    assert detector_setting_changes(old, {**explicit, "settings": {**explicit["settings"], "top_anchor": "deep"},
+                                          "kwargs": {**explicit["kwargs"], "top_anchor": "deep"}}) == [
+        "top_anchor: '<not passed>' -> 'deep'"]
+    plugin = detector_setting_changes({"name": "antipodal", "kwargs": {"top_k": 5}}, {"name": "antipodal", "kwargs": {}})
+    assert plugin == ["top_k: 5 -> '<not passed>'"]   # no settings recorded: the keywords decide
 
 
 def test_resuming_a_run_with_other_detector_settings_raises_before_any_trial(tmp_path):

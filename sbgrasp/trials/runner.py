@@ -78,25 +78,36 @@ def environment_config(protocol: Protocol) -> dict:
 
 def detector_setting_changes(old: dict, new: dict) -> list[str]:
     """What a resumed run's detector would change: ``"key: old -> new"`` for every keyword passed
-    and every recorded setting the two records share (the weights by their sha256), and for a
-    learned detector the can steps (absent from a run made before them: off). Empty: the same."""
+    differently that changes what the detector runs with, every recorded setting the two records
+    share (the weights by their sha256), and for a learned detector the can steps (absent from a
+    run made before them: off). A keyword passed now that leaves the settings as they were (the
+    default given explicitly) changes nothing. Empty: the same."""
     from sbgrasp.detectors.learned import LEARNED_DETECTORS, can_step_settings
+
+    os_, ns = old.get("settings") or {}, new.get("settings") or {}
+    learned = str(new.get("name", "")).partition("@")[0] in LEARNED_DETECTORS and bool(ns)
+    steps_old, steps_new = can_step_settings(recorded=os_), can_step_settings(recorded=ns)
+
+    def setting(k, rec):
+        v = rec.get(k)
+        return v.get("sha256") if k == "weights" and isinstance(v, dict) else v
+
+    def same_effect(k) -> bool:
+        if k in os_ and k in ns:
+            return setting(k, os_) == setting(k, ns)
+        return learned and k in steps_old and steps_old[k] == steps_new[k]
 
     out = []
     ok, nk = old.get("kwargs") or {}, new.get("kwargs") or {}
     for k in sorted(set(ok) | set(nk)):
-        if ok.get(k, "<not passed>") != nk.get(k, "<not passed>"):
+        if ok.get(k, "<not passed>") != nk.get(k, "<not passed>") and not same_effect(k):
             out.append(f"{k}: {ok.get(k, '<not passed>')!r} -> {nk.get(k, '<not passed>')!r}")
-    os_, ns = old.get("settings") or {}, new.get("settings") or {}
-    for k in sorted(set(os_) & set(ns)):
-        a, b = os_[k], ns[k]
-        if k == "weights" and isinstance(a, dict) and isinstance(b, dict):
-            a, b = a.get("sha256"), b.get("sha256")
-        if a != b and k not in ok and k not in nk:  # a keyword passed is reported once, above
-            out.append(f"{k}: {a!r} -> {b!r}")
-    if str(new.get("name", "")).partition("@")[0] in LEARNED_DETECTORS and ns:
-        a, b = can_step_settings(recorded=os_), can_step_settings(recorded=ns)
-        out += [f"{k}: {a[k]!r} -> {b[k]!r}" for k in a if a[k] != b[k] and k not in os_]
+    passed = set(ok) | set(nk)  # a keyword passed is reported once, above
+    out += [f"{k}: {setting(k, os_)!r} -> {setting(k, ns)!r}" for k in sorted(set(os_) & set(ns))
+            if k not in passed and not same_effect(k)]
+    if learned:
+        out += [f"{k}: {steps_old[k]!r} -> {steps_new[k]!r}" for k in steps_old
+                if steps_old[k] != steps_new[k] and k not in os_ and k not in passed]
     return out
 
 
