@@ -573,6 +573,12 @@ def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m
 CAN_STEPS_OFF = {"centre_closing": False, "snap_upright_deg": 0.0, "top_anchor": False}
 
 
+def default_centre_closing(fit_width) -> bool:
+    """``centre_closing`` when not given: ``CENTRE_CLOSING`` where the jaw fit (``fit_width``) is
+    ``"center"``, which refits the moved jaws; off for any other fit."""
+    return bool(CENTRE_CLOSING) and fit_width == "center"
+
+
 def can_step_settings(kwargs: dict | None = None, recorded: dict | None = None) -> dict:
     """The can steps' settings: as a learned detector built with ``kwargs`` records them (the
     defaults, the centring only where ``fit_width`` is ``"center"``), or, with ``recorded``, as a
@@ -584,7 +590,7 @@ def can_step_settings(kwargs: dict | None = None, recorded: dict | None = None) 
         kw = dict(kwargs or {})
         centre = kw.get("centre_closing")
         if centre is None:
-            centre = CENTRE_CLOSING and kw.get("fit_width", "center") == "center"
+            centre = default_centre_closing(kw.get("fit_width", "center"))
         got = {"centre_closing": centre, "snap_upright_deg": kw.get("snap_upright_deg", SNAP_UPRIGHT_DEG),
                "top_anchor": kw.get("top_anchor", TOP_ANCHOR)}
     anchor = got["top_anchor"]
@@ -656,8 +662,8 @@ class LearnedDetector:
         if not isinstance(thin_parts, (bool, np.bool_)):
             raise ValueError(f"thin_parts must be true or false, got {thin_parts!r}")
         self.thin_parts = bool(thin_parts)
-        if centre_closing is None:  # the default: on where the jaw fit can refit the moved jaws
-            centre_closing = CENTRE_CLOSING and fit_width == "center"
+        if centre_closing is None:
+            centre_closing = default_centre_closing(fit_width)
         if not isinstance(centre_closing, (bool, np.bool_)):
             raise ValueError(f"centre_closing must be true or false, got {centre_closing!r}")
         if centre_closing and fit_width != "center":
