@@ -483,6 +483,17 @@ def test_can_steps_are_on_by_default_validated_recorded_and_counted(observation,
         _detector("baseline", tiny_weights, snap_upright_deg=45.0)
     with pytest.raises(ValueError, match="top_anchor"):
         _detector("baseline", tiny_weights, top_anchor="high")
+    with pytest.raises(ValueError, match="thin_part_precedence"):
+        _detector("baseline", tiny_weights, thin_part_precedence="no")
+    assert s["thin_part_precedence"] is True
+    from sbgrasp.detectors.learned import CAN_STEPS_OFF, can_step_settings
+
+    # as it acts: the precedence moves nothing where no other step moves a hand; absent from a
+    # recorded run (made before it), off
+    assert can_step_settings({})["thin_part_precedence"] is True
+    assert can_step_settings({**CAN_STEPS_OFF, "thin_part_precedence": True}) == can_step_settings(recorded={})
+    assert can_step_settings(recorded=s) == can_step_settings({})
+    assert can_step_settings(recorded={**s, "thin_part_precedence": False})["thin_part_precedence"] is False
     inp = _inp(observation)
     det = _detector("baseline", tiny_weights, centre_closing=True, snap_upright_deg=10.0, top_anchor=True).inner
     g = det.detect(inp)

@@ -283,6 +283,13 @@ def test_a_resume_with_other_detector_settings_is_refused_by_name():
     assert detector_setting_changes(old, {**explicit, "settings": {**explicit["settings"], "top_anchor": "deep"},
                                           "kwargs": {**explicit["kwargs"], "top_anchor": "deep"}}) == [
         "top_anchor: '<not passed>' -> 'deep'"]
+    # a run with the can steps on, made before thin_part_precedence existed, ran without it; one with
+    # every step off is unchanged by it (it acts on moved hands only)
+    steps = {"centre_closing": True, "snap_upright_deg": 10.0, "top_anchor": "deep"}
+    before = {**same, "settings": {**same["settings"], **steps}}
+    after = {**same, "settings": {**same["settings"], **steps, "thin_part_precedence": True}}
+    assert detector_setting_changes(before, after) == ["thin_part_precedence: False -> True"]
+    assert detector_setting_changes(same, {**same, "settings": {**same["settings"], "thin_part_precedence": True}}) == []
     plugin = detector_setting_changes({"name": "antipodal", "kwargs": {"top_k": 5}}, {"name": "antipodal", "kwargs": {}})
     assert plugin == ["top_k: 5 -> '<not passed>'"]   # no settings recorded: the keywords decide
 

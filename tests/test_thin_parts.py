@@ -159,8 +159,9 @@ def flat_key():
 def test_shipped_baseline_grasps_a_flat_key_from_above_only_with_thin_parts(flat_key):
     """Before thin parts every learned detector returned nothing on a flat key (6 of 9 isolated
     key trials ``no_grasp``); now its best grasps come straight down, fingertips just above the
-    table, centred on the key: across it with the can steps off (the thin-part step alone); with
-    the shipped can steps the snapped hands rank first, still straight down on the key."""
+    table, centred on the key and across it, with the can steps off (the thin-part step alone) and
+    with the shipped can steps, whose hands moved onto the key become thin-part grasps
+    (``thin_part_precedence``); without that precedence the moved hands closed along the key."""
     from sbgrasp.detectors.learned import CAN_STEPS_OFF, TABLE_CLEARANCE_M, _world_grasps
     from sbgrasp.detectors.registry import load_detector
 
@@ -177,8 +178,9 @@ def test_shipped_baseline_grasps_a_flat_key_from_above_only_with_thin_parts(flat
         tips = t + top[:, 3:4] * R[:, :, 0]
         np.testing.assert_allclose(tips[:, 2], inp.workspace_min_m[2] + TABLE_CLEARANCE_M, atol=1e-6)
         assert np.all(np.linalg.norm(t[:, :2] - centre[:2], axis=1) < 0.035)   # on the key (60 x 25 mm)
-        if kwargs == CAN_STEPS_OFF:
-            assert np.all(top[:, 1] < 0.07)                                       # across it, not along
+        assert np.all(top[:, 1] < 0.06)                                           # across it, not along
+    along = load_detector("baseline", thin_part_precedence=False).detect(inp)[:5]
+    assert np.any(along[:, 1] > 0.06)
 
 
 def test_thin_parts_place_the_crop_only_where_nothing_taller_stands():

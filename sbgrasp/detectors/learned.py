@@ -27,8 +27,9 @@ fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.0
 ``cluster_max_seeds`` / ``cluster_max_votes`` (OBS: the mean shift's seed and vote caps; default
 ``CLUSTER_MAX_SEEDS`` = 256, or the seg net's ``ms_max_seeds`` if lower, / ``CLUSTER_MAX_VOTES`` = 2048),
 ``thin_parts`` (default True: parts lower than the table noise lets single points show, below),
-``centre_closing`` / ``snap_upright_deg`` / ``top_anchor`` (the can steps, below; default on:
-``CENTRE_CLOSING`` where ``fit_width="center"``, ``SNAP_UPRIGHT_DEG`` = 10, ``TOP_ANCHOR`` = ``"deep"``).
+``centre_closing`` / ``snap_upright_deg`` / ``top_anchor`` / ``thin_part_precedence`` (the can steps,
+below; default on: ``CENTRE_CLOSING`` where ``fit_width="center"``, ``SNAP_UPRIGHT_DEG`` = 10,
+``TOP_ANCHOR`` = ``"deep"``, ``THIN_PART_PRECEDENCE``).
 ``settings()`` returns them all, as the trial runner records them.
 
 **Can steps** (issue 28: on ``isolated_cans`` the networks' grasps closed on off-centre chords,
@@ -45,7 +46,11 @@ a candidate a step moved that then fails them is tried once more as it was:
   the stroke is dropped (needs ``fit_width="center"``);
 - ``top_anchor``: after the jaw fit the grasp point moves back along the approach to the top of
   what is between the jaws, the fingertips at most (``"deep"``: exactly) ``MAX_DEPTH_M`` below it
-  (:func:`anchor_to_top`).
+  (:func:`anchor_to_top`);
+- ``thin_part_precedence``: a candidate these steps moved onto a thin part (its grasp point over
+  one, seen from above: :func:`over_thin_part`) becomes a thin-part grasp, across the part (on a
+  flat key the moved hands otherwise closed along it, 65-82 mm open on a 60 x 25 mm key). It acts
+  on moved candidates only: with every other can step off it changes nothing.
 
 **Thin parts** (``thin_parts``; a 3 mm key lying flat): the d435 noise on the table is 1.3 mm,
 so most of the key's top lies inside the table band and below the foreground height; the key
@@ -68,7 +73,8 @@ Grasps: per kept seed (top view = argmax of view score x ``upright ** upright_po
 candidate per depth bin (``nn.decode``); then
 
 -. **thin parts**: a candidate on a thin part comes from straight above, across the part (above);
--. the **can steps** (above): upright snap, then the closing line centred;
+-. the **can steps** (above): upright snap, then the closing line centred; a hand they moved onto
+   a thin part becomes a thin-part grasp (``thin_part_precedence``, after step 0);
 0. the **jaw fit** (``fit_width``): opening = span of the points in the jaws' reach + 2 x
    ``fit_clearance_m``, grasp point moved to the middle of the span (``"center"``); then, with
    ``top_anchor``, the grasp point moved back to the top of what the jaws close on;
@@ -131,6 +137,8 @@ CENTRE_GAP_M = 0.008        # a gap this wide across the closing line ends the p
 CENTRE_CLOSING = True
 SNAP_UPRIGHT_DEG = 10.0
 TOP_ANCHOR = "deep"
+#: a hand the can steps moved onto a thin part becomes a thin-part grasp (chosen on isolated_thin)
+THIN_PART_PRECEDENCE = True
 
 _MODEL_CACHE: dict = {}
 
@@ -320,6 +328,24 @@ def on_thin_part(grasps: np.ndarray, thin_cloud: np.ndarray, near_m: float = THI
         return np.zeros(len(g), dtype=bool)
     dist, _ = cKDTree(np.asarray(thin_cloud, dtype=np.float64)).query(g[:, TRANS], distance_upper_bound=near_m)
     return np.isfinite(dist)
+
+
+def over_thin_part(grasps: np.ndarray, inp: DetectorInput, thin_cloud: np.ndarray, fg_height_m: float = FG_HEIGHT_M,
+                   near_m: float = THIN_NEAR_M) -> np.ndarray:
+    """(n,) bool: camera-frame grasps (n, 17) whose grasp point lies, seen from above, within ``near_m``
+    of a thin part's point (``thin_cloud``, camera frame) and lower than ``fg_height_m`` above the
+    table: a hand the can steps moved onto a thin part (its grasp point then sits a few millimetres
+    above the part's noisy top, further than ``near_m`` in 3-D)."""
+    from scipy.spatial import cKDTree
+
+    g = np.asarray(grasps, dtype=np.float64).reshape(-1, 17)
+    if len(g) == 0 or len(thin_cloud) == 0:
+        return np.zeros(len(g), dtype=bool)
+    T = np.asarray(inp.T_world_cam, dtype=np.float64)
+    thin_w = np.asarray(thin_cloud, dtype=np.float64) @ T[:3, :3].T + T[:3, 3]
+    _, _, t = _world_grasps(g, inp)
+    dist, _ = cKDTree(thin_w[:, :2]).query(t[:, :2], distance_upper_bound=near_m)
+    return np.isfinite(dist) & (t[:, 2] < float(inp.workspace_min_m[2]) + fg_height_m)
 
 
 def thin_part_grasps(grasps: np.ndarray, inp: DetectorInput, fitter, num_angles: int = THIN_ANGLES,
@@ -570,7 +596,7 @@ def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m
 
 
 #: the can steps' settings as a run made before they existed ran them: off
-CAN_STEPS_OFF = {"centre_closing": False, "snap_upright_deg": 0.0, "top_anchor": False}
+CAN_STEPS_OFF = {"centre_closing": False, "snap_upright_deg": 0.0, "top_anchor": False, "thin_part_precedence": False}
 
 
 def default_centre_closing(fit_width) -> bool:
@@ -583,7 +609,8 @@ def can_step_settings(kwargs: dict | None = None, recorded: dict | None = None) 
     """The can steps' settings: as a learned detector built with ``kwargs`` records them (the
     defaults, the centring only where ``fit_width`` is ``"center"``), or, with ``recorded``, as a
     run's recorded detector settings hold them (absent keys: :data:`CAN_STEPS_OFF`, the code before
-    the steps). Values normalised (bool, float, ``"deep"``) so that the two compare."""
+    the steps). Values normalised (bool, float, ``"deep"``) so that the two compare;
+    ``thin_part_precedence`` as it acts: off where no other step moves a hand."""
     if recorded is not None:
         got = {k: recorded.get(k, v) for k, v in CAN_STEPS_OFF.items()}
     else:
@@ -592,10 +619,14 @@ def can_step_settings(kwargs: dict | None = None, recorded: dict | None = None) 
         if centre is None:
             centre = default_centre_closing(kw.get("fit_width", "center"))
         got = {"centre_closing": centre, "snap_upright_deg": kw.get("snap_upright_deg", SNAP_UPRIGHT_DEG),
-               "top_anchor": kw.get("top_anchor", TOP_ANCHOR)}
+               "top_anchor": kw.get("top_anchor", TOP_ANCHOR),
+               "thin_part_precedence": kw.get("thin_part_precedence", THIN_PART_PRECEDENCE)}
     anchor = got["top_anchor"]
-    return {"centre_closing": bool(got["centre_closing"]), "snap_upright_deg": float(got["snap_upright_deg"]),
-            "top_anchor": anchor if anchor == "deep" else bool(anchor)}
+    out = {"centre_closing": bool(got["centre_closing"]), "snap_upright_deg": float(got["snap_upright_deg"]),
+           "top_anchor": anchor if anchor == "deep" else bool(anchor)}
+    moves = out["centre_closing"] or out["snap_upright_deg"] > 0 or bool(out["top_anchor"])
+    out["thin_part_precedence"] = bool(got["thin_part_precedence"]) and moves
+    return out
 
 
 class LearnedDetector:
@@ -611,7 +642,7 @@ class LearnedDetector:
                  fit_clearance_m: float = FIT_CLEARANCE_M, cluster_max_seeds: int | None = None,
                  cluster_max_votes: int = CLUSTER_MAX_VOTES, thin_parts: bool = True,
                  centre_closing: bool | None = None, snap_upright_deg: float = SNAP_UPRIGHT_DEG,
-                 top_anchor: bool | str = TOP_ANCHOR):
+                 top_anchor: bool | str = TOP_ANCHOR, thin_part_precedence: bool = THIN_PART_PRECEDENCE):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -675,6 +706,9 @@ class LearnedDetector:
         self.top_anchor = top_anchor if top_anchor == "deep" else bool(top_anchor)
         if not 0.0 <= self.snap_upright_deg <= 30.0:
             raise ValueError(f"snap_upright_deg must be in [0, 30] degrees, got {snap_upright_deg!r}")
+        if not isinstance(thin_part_precedence, (bool, np.bool_)):
+            raise ValueError(f"thin_part_precedence must be true or false, got {thin_part_precedence!r}")
+        self.thin_part_precedence = bool(thin_part_precedence)
         self.fg_height_m = float(fg_height_m)
         if not 0.0 <= self.fg_height_m <= 0.2:
             raise ValueError(f"fg_height_m must be in [0, 0.2] m, got {fg_height_m!r}")
@@ -709,7 +743,8 @@ class LearnedDetector:
                "all_seeds": self.all_seeds, "read": self.decode.get("read"), "crop_margin_m": self.crop_margin_m,
                "fg_height_m": self.fg_height_m, "thin_parts": self.thin_parts, "centre_closing": self.centre_closing,
                "snap_upright_deg": self.snap_upright_deg, "top_anchor": self.top_anchor,
-               "fit_width": self.fit_width, "fit_clearance_m": self.fit_clearance_m,
+               "thin_part_precedence": self.thin_part_precedence, "fit_width": self.fit_width,
+               "fit_clearance_m": self.fit_clearance_m,
                "upright_power": self.upright_power, "seed": self.seed, "weights": weights(self.weights_file)}
         if self.seg_model is not None:
             out["seg_weights"] = weights(self.seg_weights_file)
@@ -812,6 +847,7 @@ class LearnedDetector:
 
             detector = ModelFreeCollisionDetector(cd_cloud, self.collision_config)
         checked = table_ok = cd_ok = checked_thin = centred = snapped_n = anchored = kept_unmoved = rejected_wide = 0
+        onto_thin = 0
         t_fit = 0.0
         for r in range(int(rank.max()) + 1 if len(order) else 0):
             pick = (rank == r) & (chosen[group] < 0)
@@ -848,8 +884,18 @@ class LearnedDetector:
                 changed = (rise != 0) | (batch[~on_thin][:, DEPTH] != before[:, DEPTH])
                 anchored += int(changed.sum())
                 moved[~on_thin] |= changed
+            lift = on_thin.copy()   # the table test lifts thin-part grasps instead of dropping them
+            if self.thin_part_precedence and moved.any() and fitter is not None and thin_cloud is not None \
+                    and len(thin_cloud):
+                onto = np.zeros(len(rows), dtype=bool)   # moved onto a thin part: a thin-part grasp (step 0c)
+                onto[moved] = over_thin_part(batch[moved], inp, thin_cloud, self.fg_height_m)
+                if onto.any():
+                    across = thin_part_grasps(batch[onto], inp, fitter, clearance_m=self.fit_clearance_m)
+                    batch[onto] = fitter.fit(across, clearance_m=self.fit_clearance_m, center=True)
+                    lift |= onto
+                    onto_thin += int(onto.sum())
             t_fit += time.perf_counter() - t
-            ok, n_table = self._check(batch, inp, on_thin, detector)
+            ok, n_table = self._check(batch, inp, lift, detector)
             ok &= ~too_wide
             rejected_wide += int(too_wide.sum())
             if detector is not None and moved.any():  # a moved line that fails: the candidate's own line
@@ -875,7 +921,7 @@ class LearnedDetector:
             counts.update(checked=checked, thin=checked_thin, table_ok=table_ok, cd_ok=cd_ok)
             if self.centre_closing or self.snap_upright_deg > 0 or self.top_anchor:
                 counts.update(centred=centred, snapped=snapped_n, anchored=anchored, kept_unmoved=kept_unmoved,
-                              too_wide=rejected_wide)
+                              too_wide=rejected_wide, onto_thin=onto_thin)
         return g[chosen[chosen >= 0]], t_fit
 
     @staticmethod
