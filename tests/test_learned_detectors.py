@@ -330,6 +330,46 @@ def test_lazy_candidate_checks_equal_checking_every_candidate(observation, tiny_
     assert counts["checked"] >= counts["table_ok"] >= counts["cd_ok"] == len(got)
 
 
+def test_lazy_checks_with_the_can_steps_equal_each_candidate_checked_on_its_own(observation, tiny_weights):
+    """With the shipped can steps (and the thin-part precedence), the lazy rounds give each seed the
+    best-ranked of its candidates that survive when each candidate is moved and checked alone; and
+    checking all candidates in one round (each its own seed) gives what checking them one by one
+    does: a candidate's steps and checks do not depend on the other candidates of its round."""
+    from sbgrasp.detectors.learned import _clouds_and_thin, _world_grasps, FG_HEIGHT_M, MARGIN_M, TABLE_BAND_M
+    from sbgrasp.grasp import SCORE
+
+    inp = _inp(observation)
+    _, cd_cloud, thin_cloud = _clouds_and_thin(inp, FG_HEIGHT_M, MARGIN_M, TABLE_BAND_M)
+    det = _detector("full", tiny_weights).inner
+    assert det.centre_closing and det.snap_upright_deg > 0 and det.top_anchor and det.thin_part_precedence
+    rng = np.random.default_rng(1)
+    base = _detector("full", tiny_weights, collision_detection=False).inner.detect(inp)
+    assert len(base) >= 20
+    # 4 candidates per seed drawn from different grasps (the steps refit width and depth, so copies
+    # of one grasp would all survive or all fail), random scores: seeds lose their best, or all
+    cand = base[rng.integers(0, len(base), 80)]
+    seeds = np.repeat(np.arange(20), 4)
+    cand[:, 0] = rng.random(len(cand))
+    counts, one_round = {}, {}
+    got, _ = det._best_valid_per_seed(cand, seeds, inp, cd_cloud, counts, thin_cloud)
+    each, _ = det._best_valid_per_seed(cand, np.arange(len(cand)), inp, cd_cloud, one_round, thin_cloud)
+    assert one_round["checked"] == len(cand) and one_round["centred"] > 0 and one_round["anchored"] > 0
+    alone = [det._best_valid_per_seed(cand[i:i + 1], np.zeros(1, dtype=int), inp, cd_cloud, {}, thin_cloud)[0]
+             for i in range(len(cand))]
+    survived = np.array([len(a) == 1 for a in alone])
+    np.testing.assert_allclose(each, np.concatenate(alone), atol=1e-7)
+    _, R, _ = _world_grasps(cand, inp)
+    ranked = cand[:, SCORE] * np.clip(-R[:, 2, 0], 0.0, 1.0) ** det.upright_power   # the rounds' ranking
+    best = {}
+    for i in np.lexsort((-ranked, seeds)):          # by seed, best first, ties by index
+        if survived[i] and int(seeds[i]) not in best:
+            best[int(seeds[i])] = alone[i][0]
+    want = np.array([best[k] for k in sorted(best)])
+    assert 0 < len(want) < 20 and counts["checked"] < len(cand)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, atol=1e-7)
+
+
 def test_min_seeds_tops_up_when_no_seed_is_graspable(observation, tmp_path):
     """A model whose graspable head says 'no' everywhere still proposes grasps (best-k seeds)."""
     from sbgrasp.nn.checkpoint import save_checkpoint
