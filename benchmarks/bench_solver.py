@@ -4,10 +4,11 @@ phases without contact" (issue 32), measured before anything is changed.
 In settled scenes of the shipped clutter protocol (one process, one core) the arm moves through
 free space (a slow joint sweep, nothing touching it, as on the way to a pre-grasp) while the wall
 time of each ``stepSimulation`` is taken at the shipped solver iterations and at fewer (the same
-scene state before each setting), once with the objects awake (just after the scene settled) and
-once after they have been at rest long enough for PyBullet to put them to sleep
-(``physics.sleep_threshold``, 2 s). ``performCollisionDetection`` alone (broad and narrow phase,
-no solver) is timed on the same states: no iteration count makes a step cheaper than that.
+scene state before each setting), once with the objects awake (as just after the scene settled,
+and as a pile is for PyBullet's first 2 s at rest) and once with them put to sleep (as PyBullet
+does after 2 s at rest, ``physics.sleep_threshold``). ``performCollisionDetection`` alone (broad
+and narrow phase, no solver) is timed on the same states: no iteration count makes a step
+cheaper than that.
 
 Run: python benchmarks/bench_solver.py [--scenes 3] [--steps 240] [--iterations 150 50 20 5] [--json OUT]
 Run it on an otherwise idle machine.
@@ -52,42 +53,40 @@ def measure(scenes: int, steps: int, iterations: list[int]) -> dict:
     env = make_env(proto)
     cell = env.unwrapped.grasp_cell.cell
     world, arm = cell.world, cell.arm
+    pb = world.pb
     shipped = int(world.physics.solver_iterations)
+    # every timing starts from the same saved state with the objects' activation set explicitly:
+    # restoreState does not restore PyBullet's rest timers, so timings run one after another
+    # would otherwise let the pile fall asleep part-way
+    activation = {"awake": pb.ACTIVATION_STATE_WAKE_UP, "put to sleep": pb.ACTIVATION_STATE_SLEEP}
     rows = []
     try:
         for i in range(scenes):
             env.reset(seed=proto.seed + i)
             q0 = arm.joint_positions()
-            for state in ("awake", "put to sleep", "asleep"):
-                if state == "put to sleep":   # World.sleep_still, as physics.sleep_at_rest does it
-                    base = world.pb.saveState()
-                    bodies = [o.body_id for o in env.unwrapped.grasp_cell.privileged_objects()]
+            bodies = [o.body_id for o in env.unwrapped.grasp_cell.privileged_objects()]
+            saved = pb.saveState()
+            for state, flag in activation.items():
+                row = {"scene": i, "state": state, "objects": len(bodies), "step_s": {}}
+
+                def start():
+                    pb.restoreState(saved)
                     for b in bodies:
-                        world.pb.changeDynamics(b, -1, activationState=world.pb.ACTIVATION_STATE_SLEEP)
-                if state == "asleep":
-                    world.pb.restoreState(base)
-                    world.pb.removeState(base)
-                    for b in bodies:
-                        world.pb.changeDynamics(b, -1, activationState=world.pb.ACTIVATION_STATE_WAKE_UP)
-                    for _ in range(world.steps_for(2.5)):   # at rest past PyBullet's 2 s sleep timeout
-                        arm.hold(q0)
-                        world.pb.stepSimulation()
-                saved = world.pb.saveState()
-                row = {"scene": i, "state": state, "objects": len(env.unwrapped.grasp_cell.privileged_objects()),
-                       "step_s": {}}
+                        pb.changeDynamics(b, -1, activationState=flag)
+
                 for n in iterations:
-                    world.pb.restoreState(saved)
-                    world.pb.setPhysicsEngineParameter(numSolverIterations=n)
+                    start()
+                    pb.setPhysicsEngineParameter(numSolverIterations=n)
                     row["step_s"][n] = _time_steps(world, arm, q0, steps)
-                world.pb.setPhysicsEngineParameter(numSolverIterations=shipped)
-                world.pb.restoreState(saved)
+                pb.setPhysicsEngineParameter(numSolverIterations=shipped)
+                start()
                 row["collision_s"] = _time_collision(world, steps)
-                world.pb.removeState(saved)
                 rows.append(row)
+            pb.removeState(saved)
     finally:
         env.close()
     out = {"shipped_iterations": shipped, "steps": steps, "rows": rows, "summary": {}}
-    for state in ("awake", "put to sleep", "asleep"):
+    for state in activation:
         sel = [r for r in rows if r["state"] == state]
         s = {f"step_s_{n}": statistics.median(r["step_s"][n] for r in sel) for n in iterations}
         s["collision_s"] = statistics.median(r["collision_s"] for r in sel)
