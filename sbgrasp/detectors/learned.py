@@ -891,7 +891,9 @@ class LearnedDetector:
                 onto[moved] = over_thin_part(batch[moved], inp, thin_cloud, self.fg_height_m)
                 if onto.any():
                     across = thin_part_grasps(batch[onto], inp, fitter, clearance_m=self.fit_clearance_m)
-                    batch[onto] = fitter.fit(across, clearance_m=self.fit_clearance_m, center=True)
+                    if self.fit_width:   # the jaw fit, as the candidates found on a thin part get it above
+                        across = fitter.fit(across, clearance_m=self.fit_clearance_m, center=self.fit_width == "center")
+                    batch[onto] = across
                     lift |= onto
                     onto_thin += int(onto.sum())
             t_fit += time.perf_counter() - t
