@@ -412,3 +412,56 @@ def test_report_only_rebuilds_the_report(tmp_path, capsys):
     assert (out / "plots" / "camera.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "![SR against the level of camera, one line per detector](plots/camera.png)" in \
         (out / "report.md").read_text()
+
+
+def test_combined_sweeps_equal_one_sweep_of_all_their_detectors(tmp_path, capsys):
+    from sbgrasp.cli import main
+
+    both = _plan(detectors=("antipodal", "full+obs"))
+    whole = sw.build_sweep(_sweep(tmp_path, both), plots=False)
+    parts = []
+    for det in ("antipodal", "full+obs"):
+        part = tmp_path / det
+        part.mkdir()
+        plan = _plan(detectors=(det,))
+        sw.write_plan(part, plan)
+        for run in sw.sweep_runs(plan):
+            _fake(part, plan, run, _rate(run))
+        sw.build_sweep(part, plots=False)
+        parts.append(part)
+    out = tmp_path / "all"
+    assert main(["sweep", "isolated", "--combine", *map(str, parts), "--out", str(out)]) == 0
+    got = json.loads((out / "sweep.json").read_text())
+    assert [d["spec"] for d in got["detectors"]] == ["antipodal", "full+obs"]
+    assert got["combined_from"] == [{"dir": "../antipodal", "detectors": ["antipodal"]},
+                                    {"dir": "../full+obs", "detectors": ["full+obs"]}]
+    # the figures are those of one sweep of both detectors; each run_dir leads to its run from out
+    strip = lambda pts: [{k: v for k, v in p.items() if k != "run_dir"} for p in pts]  # noqa: E731
+    assert strip(got["points"]) == strip(whole["points"]) and got["thresholds"] == whole["thresholds"]
+    for p in got["points"]:
+        assert (out / p["run_dir"] / "config.json").is_file()
+    report = (out / "report.md").read_text()
+    assert "Combined from the sweeps `../antipodal` (`antipodal`), `../full+obs` (`full+obs`)" in report
+    assert "| `antipodal` |" in report and "| `full+obs` |" in report
+    assert (out / "plots" / "camera.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    capsys.readouterr()
+    # what cannot be combined: a detector twice, other levels, the output among the inputs, run flags
+    assert main(["sweep", "isolated", "--combine", str(parts[0]), str(tmp_path / "sweep"), "--out",
+                 str(tmp_path / "x")]) == 2
+    assert "detector 'antipodal' is in both" in capsys.readouterr().err
+    other = tmp_path / "other"
+    other.mkdir()
+    plan = _plan(detectors=("oracle",), levels=(0, 1))
+    sw.write_plan(other, plan)
+    for run in sw.sweep_runs(plan):
+        _fake(other, plan, run, 0.9)
+    sw.build_sweep(other, plots=False)
+    assert main(["sweep", "isolated", "--combine", str(parts[0]), str(other), "--out", str(tmp_path / "x")]) == 2
+    assert "differ in levels" in capsys.readouterr().err
+    assert main(["sweep", "isolated", "--combine", str(parts[0]), str(parts[1]), "--out", str(parts[1])]) == 2
+    assert "is one of the sweeps combined" in capsys.readouterr().err
+    assert main(["sweep", "clutter", "--combine", *map(str, parts), "--out", str(tmp_path / "x")]) == 2
+    assert "of kind isolated, not clutter" in capsys.readouterr().err
+    assert main(["sweep", "isolated", "--combine", *map(str, parts), "--out", str(tmp_path / "x"), "--resume"]) == 2
+    assert "takes no --resume" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

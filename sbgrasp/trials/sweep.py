@@ -659,6 +659,71 @@ def build_sweep(out: str | os.PathLike, *, plan: SweepPlan | None = None, write:
     return result
 
 
+#: what sweeps must share to be combined into one report (their points are then paired trial by trial)
+COMBINE_SAME = ("kind", "protocol", "seed", "levels", "trials_planned", "threshold", "harsh", "factors",
+                "protocol_realism_given")
+
+
+def combine_sweeps(sources, out: str | os.PathLike, *, write: bool = True, plots: bool = True) -> dict:
+    """One sweep of several sweeps' ``sweep.json`` (``sources``: their directories), written to
+    ``out`` (a directory that is none of them): the detectors of each in turn, their points,
+    crossings and missing runs. The sweeps must share the protocol, seed, levels, trial count,
+    factors and harsh values (:data:`COMBINE_SAME`), so that trial i is the same scene in every
+    point, and no detector may be in two of them. Each point's ``run_dir`` is given relative to
+    ``out``; ``combined_from`` lists the sources (relative to ``out``) and their detectors. Reads
+    only the ``sweep.json`` files: a sweep whose runs are not kept can be combined."""
+    from sbgrasp.trials.results import atomic_write_text, json_safe
+
+    out = Path(out)
+    srcs = [Path(s) for s in sources]
+    if len(srcs) < 2:
+        raise SweepError("combining takes at least two sweep directories")
+    sweeps = []
+    for s in srcs:
+        f = s / SWEEP_FILE
+        if not f.is_file():
+            raise SweepError(f"no {SWEEP_FILE} in {s}: give sweep directories (`sbgrasp sweep ... --report-only` "
+                             "writes one from finished runs)")
+        try:
+            sweeps.append(json.loads(f.read_text()))
+        except (OSError, ValueError) as e:
+            raise SweepError(f"{f}: not a readable sweep ({e})") from None
+        if s.resolve() == out.resolve():
+            raise SweepError(f"--out {out} is one of the sweeps combined; write the combination elsewhere")
+    first = sweeps[0]
+    for s, sw_ in zip(srcs[1:], sweeps[1:]):
+        differ = [k for k in COMBINE_SAME if sw_.get(k) != first.get(k)]
+        if differ:
+            raise SweepError(f"{s} and {srcs[0]} differ in {', '.join(differ)}: only sweeps of the same protocol, "
+                             "seed, levels, trials, factors and harsh values can be combined")
+    seen: dict = {}
+    detectors, points, thresholds, missing, combined_from = [], [], [], [], []
+    for s, sw_ in zip(srcs, sweeps):
+        rel = Path(os.path.relpath(s.resolve(), out.resolve()))
+        for d in sw_["detectors"]:
+            if d["spec"] in seen:
+                raise SweepError(f"detector {d['spec']!r} is in both {seen[d['spec']]} and {s}")
+            seen[d["spec"]] = s
+        detectors += [{**d, "dir": str(rel / d["dir"])} for d in sw_["detectors"]]
+        points += [{**p, "run_dir": str(rel / p["run_dir"])} for p in sw_["points"]]
+        thresholds += sw_["thresholds"]
+        missing += [{**m, "path": str(rel / m["path"])} for m in sw_["missing"]]
+        combined_from.append({"dir": str(rel), "detectors": [d["spec"] for d in sw_["detectors"]]})
+    # the order of build_sweep: factor by factor, detector by detector, level by level
+    f_ix = {f: i for i, f in enumerate(first["factors"])}
+    d_ix = {d["spec"]: i for i, d in enumerate(detectors)}
+    points.sort(key=lambda p: (f_ix[p["factor"]], d_ix[p["detector"]], p["level"]))
+    thresholds.sort(key=lambda c: (f_ix[c["factor"]], d_ix[c["detector"]]))
+    result = json_safe({**first, "detectors": detectors, "points": points, "thresholds": thresholds,
+                        "missing": missing, "complete": not missing, "combined_from": combined_from})
+    if write:
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / SWEEP_FILE, json.dumps(result, indent=2, sort_keys=True) + "\n")
+        made = write_plots(out, result) if plots else {}
+        atomic_write_text(out / REPORT_FILE, format_report(result, made))
+    return result
+
+
 # --------------------------------------------------------------------------- report and plots
 
 
@@ -741,6 +806,11 @@ def format_report(sweep: dict, plots: dict | None = None) -> str:
                  + " (0: the factor off, the ideal cell; 1: its harsh values; every other factor off).")
     lines += ["", f"SR: {sweep['sr']}. Against level 0: {sweep['paired_test']}, B - A = the level less level 0 "
               "(p-values Holm-adjusted over the levels of one factor and detector in `sweep.json`)."]
+    if sweep.get("combined_from"):
+        parts = [f"`{c['dir']}` (" + ", ".join(f"`{d}`" for d in c["detectors"]) + ")" for c in sweep["combined_from"]]
+        lines += ["", "Combined from the sweeps " + ", ".join(parts) + " (`sbgrasp sweep --combine`): the same "
+                  "protocol, seed, trials and harsh values, so every point is paired with every other; each "
+                  "sweep's own report says how it was run."]
     if sweep.get("protocol_realism_given") not in (None, "ideal"):
         lines += ["", f"The protocol's own realism ({json.dumps(sweep['protocol_realism_given'])}) is replaced by the "
                   "sweep's."]
@@ -785,8 +855,11 @@ def format_report(sweep: dict, plots: dict | None = None) -> str:
                 lines.append(f"| `{d['spec']}` | " + " | ".join(
                     _cell({**row[level_name(x)], "sr": row[level_name(x)].get("scr"),
                            "ci95": row[level_name(x)].get("scr_ci95")}) for x in sweep["levels"]) + " |")
-    lines += ["", "Runs: `ideal/<detector>/` (level 0, shared by the factors) and `<factor>/<detector>/level_<x>/`; "
-              "each is an ordinary run directory (`sbgrasp report`, `sbgrasp compare`).", ""]
+    where = ("in each combined sweep's directory (the points' `run_dir` in `sweep.json`, relative to this one): "
+             if sweep.get("combined_from") else "")
+    lines += ["", f"Runs: {where}`ideal/<detector>/` (level 0, shared by the factors) and "
+              "`<factor>/<detector>/level_<x>/`; each is an ordinary run directory (`sbgrasp report`, `sbgrasp "
+              "compare`).", ""]
     return "\n".join(lines)
 
 

@@ -41,6 +41,9 @@ def register(sub) -> None:
                         "extends every run")
     p.add_argument("--report-only", action="store_true",
                    help="run nothing: rebuild sweep.json, report.md and the plots of --out from its finished runs")
+    p.add_argument("--combine", nargs="+", metavar="DIR",
+                   help="run nothing: one sweep.json, report.md and plots in --out from these sweeps' sweep.json "
+                        "(the same protocol, seed, levels, trials and harsh values; other detectors)")
     p.add_argument("--no-run-reports", action="store_true",
                    help="skip each run's own report.md / report.html (the sweep's report is written)")
     p.set_defaults(func=run_sweep_cmd)
@@ -50,6 +53,22 @@ def run_sweep_cmd(args) -> int:
     from sbgrasp.cli_support import RunFailedError, UserError
     from sbgrasp.trials import sweep as sw
 
+    if args.combine:
+        given = [o for o, v in (("--detector", args.detector), ("--factor", args.factor), ("--levels", args.levels),
+                                ("--trials", args.trials), ("--scenes", args.scenes), ("--protocol", args.protocol))
+                 if v is not None] + [o for o, v in (("--resume", args.resume), ("--report-only", args.report_only))
+                                      if v]
+        if given:
+            raise UserError(f"--combine writes the report of finished sweeps; it takes no {', '.join(given)}")
+        try:
+            kind = sw.combine_sweeps(args.combine, args.out, write=False)["kind"]
+            if kind != args.kind:
+                raise UserError(f"the sweeps combined are of kind {kind}, not {args.kind}")
+            result = sw.combine_sweeps(args.combine, args.out)
+        except sw.SweepError as e:
+            raise UserError(str(e)) from None
+        _print_result(result, args.out)
+        return 0
     if args.report_only:
         given = [o for o, v in (("--detector", args.detector), ("--factor", args.factor), ("--levels", args.levels),
                                 ("--trials", args.trials), ("--scenes", args.scenes), ("--protocol", args.protocol))
