@@ -77,7 +77,8 @@ def main() -> None:
           f"wall {wall:.0f} s")
     if args.json:
         Path(args.json).write_text(json.dumps({"samples": samples, "growth": growth, "trials_per_hour": per_hour,
-                                               "successes": successes, "trials": len(specs), "wall_s": wall},
+                                               "successes": successes, "trials": len(specs), "wall_s": wall,
+                                               "detector": args.detector},
                                               indent=1))
 
 

@@ -200,3 +200,19 @@ def test_the_throughput_block_states_every_figure_beside_its_goal():
     assert any(k.startswith("| start-up") and v == "<= 1.5 s" for k, v in goals.items())
     assert any(k.startswith("| 1 -> 2 workers") and v == ">= x1.8" for k, v in goals.items())
     assert "python benchmarks/bench_trials.py" in md
+
+
+def test_the_throughput_block_has_the_long_run_memory_row(tmp_path):
+    from sbgrasp.experiments.render import THROUGHPUT, render_throughput
+    from sbgrasp.paths import repository_root
+
+    d = json.loads((repository_root() / THROUGHPUT).read_text())
+    d["memory"] = {"samples": [{"trials": 20, "rss_mib": 400.0, "elapsed_s": 9.0},
+                               {"trials": 1000, "rss_mib": 412.0, "elapsed_s": 500.0}],
+                   "growth": 0.03, "trials_per_hour": 7185.3, "successes": 950, "trials": 1000, "wall_s": 500.0,
+                   "detector": "antipodal"}
+    (tmp_path / "t.json").write_text(json.dumps(d))
+    row = [r for r in render_throughput(tmp_path / "t.json").splitlines() if r.startswith("| 1,000-trial")]
+    assert row == ["| 1,000-trial isolated run in one worker process, detector `antipodal` included | resident "
+                   "memory +3.0 % (400 MiB after trial 20 -> 412 MiB after trial 1000); 7,185 trials per hour | "
+                   "growth < 10 % | - |"]

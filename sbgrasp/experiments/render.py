@@ -643,6 +643,14 @@ def render_throughput(path: Path) -> str:
                  f"in the median pair a trial takes {slow:.2f}x as long with both cores busy (so at most "
                  f"x{2 / slow:.2f} with no start-up at all); start-up and the last trial are not shared; the "
                  "pairs spread widely on this shared machine |")
+    mem = d.get("memory")
+    if mem:
+        first, last = mem["samples"][0], mem["samples"][-1]
+        lines.append(f"| {mem['trials']:,}-trial isolated run in one worker process, detector "
+                     f"`{mem.get('detector', 'antipodal')}` included | resident memory {100 * mem['growth']:+.1f} % "
+                     f"({first['rss_mib']:.0f} MiB after trial {first['trials']} -> {last['rss_mib']:.0f} MiB after "
+                     f"trial {last['trials']}); {mem['trials_per_hour']:,.0f} trials per hour | growth < 10 % | "
+                     "- |")
     ray = d.get("ray")
     if ray:
         for r in ray["runs"]:
