@@ -54,10 +54,7 @@ def run_sweep_cmd(args) -> int:
     from sbgrasp.trials import sweep as sw
 
     if args.combine:
-        given = [o for o, v in (("--detector", args.detector), ("--factor", args.factor), ("--levels", args.levels),
-                                ("--trials", args.trials), ("--scenes", args.scenes), ("--protocol", args.protocol))
-                 if v is not None] + [o for o, v in (("--resume", args.resume), ("--report-only", args.report_only))
-                                      if v]
+        given = _run_options_given(args) + (["--report-only"] if args.report_only else [])
         if given:
             raise UserError(f"--combine writes the report of finished sweeps; it takes no {', '.join(given)}")
         try:
@@ -70,9 +67,7 @@ def run_sweep_cmd(args) -> int:
         _print_result(result, args.out)
         return 0
     if args.report_only:
-        given = [o for o, v in (("--detector", args.detector), ("--factor", args.factor), ("--levels", args.levels),
-                                ("--trials", args.trials), ("--scenes", args.scenes), ("--protocol", args.protocol))
-                 if v is not None] + (["--resume"] if args.resume else [])
+        given = _run_options_given(args)
         if given:
             raise UserError(f"--report-only rebuilds the report of the sweep in --out; it takes no {', '.join(given)}")
         plan = sw.load_plan(args.out)
@@ -114,6 +109,13 @@ def run_sweep_cmd(args) -> int:
         raise RunFailedError(f"{errored} trial(s) errored (listed in the runs' trials.jsonl); rerun the command "
                              "with --resume to run them again")
     return 0
+
+
+def _run_options_given(args) -> list[str]:
+    """The options of a sweep that runs trials which this invocation gives (refused where nothing runs)."""
+    return [o for o, v in (("--detector", args.detector), ("--factor", args.factor), ("--levels", args.levels),
+                           ("--trials", args.trials), ("--scenes", args.scenes), ("--protocol", args.protocol))
+            if v is not None] + (["--resume"] if args.resume else [])
 
 
 def _print_result(result: dict, out: str) -> None:
