@@ -5,8 +5,8 @@
 #       defaults: runs/train_wide2, 2, 3  (the "wide, 2 epochs" rows of docs/results/shapes_dev)
 #
 # Builds the training shapes (pybullet_data random objects and perturbed copies of the seen
-# objects, about 2 minutes), the `wide` dataset into runs/wide (432 objects labelled, about
-# 15 minutes on 2 cores, then 130 scenes; resumable), and fine-tunes both models from the shipped
+# objects, about 2 minutes), the `wide` dataset into runs/wide (432 objects labelled, then 130
+# scenes: 9 minutes on 2 cores; resumable), and fine-tunes both models from the shipped
 # weights at lr 3e-4, one OneCycle schedule over all EPOCHS, one torch thread per model, side by
 # side (one per core). Every run is resumable: re-running the script continues where it stopped.
 # The results are OUT_DIR/{baseline,full}/final.pt, used as `full@OUT_DIR/full/final.pt`; nothing

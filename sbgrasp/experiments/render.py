@@ -647,7 +647,7 @@ def render_throughput(path: Path) -> str:
     if mem:
         first, last = mem["samples"][0], mem["samples"][-1]
         lines.append(f"| {mem['trials']:,}-trial isolated run in one worker process, detector "
-                     f"`{mem.get('detector', 'antipodal')}` included | resident memory {100 * mem['growth']:+.1f} % "
+                     f"`{mem['detector']}` included | resident memory {100 * mem['growth']:+.1f} % "
                      f"({first['rss_mib']:.0f} MiB after trial {first['trials']} -> {last['rss_mib']:.0f} MiB after "
                      f"trial {last['trials']}); {mem['trials_per_hour']:,.0f} trials per hour | growth < 10 % | "
                      "- |")
