@@ -465,3 +465,38 @@ def test_combined_sweeps_equal_one_sweep_of_all_their_detectors(tmp_path, capsys
     assert main(["sweep", "isolated", "--combine", *map(str, parts), "--out", str(tmp_path / "x"), "--resume"]) == 2
     assert "takes no --resume" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_combine_with_supersede_takes_a_rerun_detector_from_the_last_sweep(tmp_path, capsys):
+    from sbgrasp.cli import main
+
+    first = sw.build_sweep(_sweep(tmp_path, _plan(detectors=("antipodal", "full+obs"))), plots=False)
+    rerun = tmp_path / "rerun"
+    rerun.mkdir()
+    plan = _plan(detectors=("full+obs",))
+    sw.write_plan(rerun, plan)
+    for run in sw.sweep_runs(plan):
+        _fake(rerun, plan, run, 0.3)  # a re-run whose figures differ from the first sweep's
+    again = sw.build_sweep(rerun, plots=False)
+    out = tmp_path / "all"
+    assert main(["sweep", "isolated", "--combine", str(tmp_path / "sweep"), str(rerun), "--out", str(out)]) == 2
+    assert "--supersede takes it from the last sweep given" in capsys.readouterr().err
+    assert main(["sweep", "isolated", "--combine", str(tmp_path / "sweep"), str(rerun), "--out", str(out),
+                 "--supersede"]) == 0
+    got = json.loads((out / "sweep.json").read_text())
+    assert [d["spec"] for d in got["detectors"]] == ["antipodal", "full+obs"]
+    assert got["combined_from"] == [{"dir": "../sweep", "detectors": ["antipodal"]},
+                                    {"dir": "../rerun", "detectors": ["full+obs"],
+                                     "superseded": {"full+obs": ["../sweep"]}}]
+    strip = lambda pts: [{k: v for k, v in p.items() if k != "run_dir"} for p in pts]  # noqa: E731
+    want = [p for p in first["points"] if p["detector"] == "antipodal"] + again["points"]
+    key = lambda p: (p["factor"], p["detector"], p["level"])  # noqa: E731
+    assert sorted(strip(got["points"]), key=key) == sorted(strip(want), key=key)
+    assert all(p["run_dir"].startswith("../rerun/") for p in got["points"] if p["detector"] == "full+obs")
+    assert "(re-runs, replacing `full+obs` of `../sweep`)" in (out / "report.md").read_text()
+    # a sweep with nothing left to give is refused, and --supersede needs --combine
+    assert main(["sweep", "isolated", "--combine", str(rerun), str(tmp_path / "sweep"), str(rerun), "--out",
+                 str(tmp_path / "y"), "--supersede"]) == 2
+    assert "is taken from a later sweep" in capsys.readouterr().err
+    assert main(["sweep", "isolated", "--out", str(rerun), "--report-only", "--supersede"]) == 2
+    assert "--supersede applies to --combine" in capsys.readouterr().err

@@ -664,14 +664,17 @@ COMBINE_SAME = ("kind", "protocol", "seed", "levels", "trials_planned", "thresho
                 "protocol_realism_given")
 
 
-def combine_sweeps(sources, out: str | os.PathLike, *, write: bool = True, plots: bool = True) -> dict:
+def combine_sweeps(sources, out: str | os.PathLike, *, write: bool = True, plots: bool = True,
+                   supersede: bool = False) -> dict:
     """One sweep of several sweeps' ``sweep.json`` (``sources``: their directories), written to
     ``out`` (a directory that is none of them): the detectors of each in turn, their points,
     crossings and missing runs. The sweeps must share the protocol, seed, levels, trial count,
     factors and harsh values (:data:`COMBINE_SAME`), so that trial i is the same scene in every
-    point, and no detector may be in two of them. Each point's ``run_dir`` is given relative to
-    ``out``; ``combined_from`` lists the sources (relative to ``out``) and their detectors. Reads
-    only the ``sweep.json`` files: a sweep whose runs are not kept can be combined."""
+    point. A detector in two of them is an error, unless ``supersede``: then it is taken from the
+    last sweep given that has it (a re-run of that detector), and ``combined_from`` names the
+    sweeps it replaced (``superseded``). Each point's ``run_dir`` is given relative to ``out``;
+    ``combined_from`` lists the sources (relative to ``out``) and the detectors taken from each.
+    Reads only the ``sweep.json`` files: a sweep whose runs are not kept can be combined."""
     from sbgrasp.trials.results import atomic_write_text, json_safe
 
     out = Path(out)
@@ -696,19 +699,32 @@ def combine_sweeps(sources, out: str | os.PathLike, *, write: bool = True, plots
         if differ:
             raise SweepError(f"{s} and {srcs[0]} differ in {', '.join(differ)}: only sweeps of the same protocol, "
                              "seed, levels, trials, factors and harsh values can be combined")
-    seen: dict = {}
-    detectors, points, thresholds, missing, combined_from = [], [], [], [], []
-    for s, sw_ in zip(srcs, sweeps):
-        rel = Path(os.path.relpath(s.resolve(), out.resolve()))
+    rels = [Path(os.path.relpath(s.resolve(), out.resolve())) for s in srcs]
+    owner: dict = {}      # detector spec -> index of the sweep it is taken from
+    replaced: dict = {}   # index of a sweep -> {detector: [the sweeps (relative dirs) it replaced there]}
+    for i, (s, sw_) in enumerate(zip(srcs, sweeps)):
         for d in sw_["detectors"]:
-            if d["spec"] in seen:
-                raise SweepError(f"detector {d['spec']!r} is in both {seen[d['spec']]} and {s}")
-            seen[d["spec"]] = s
-        detectors += [{**d, "dir": str(rel / d["dir"])} for d in sw_["detectors"]]
-        points += [{**p, "run_dir": str(rel / p["run_dir"])} for p in sw_["points"]]
-        thresholds += sw_["thresholds"]
-        missing += [{**m, "path": str(rel / m["path"])} for m in sw_["missing"]]
-        combined_from.append({"dir": str(rel), "detectors": [d["spec"] for d in sw_["detectors"]]})
+            j = owner.get(d["spec"])
+            if j is not None and not supersede:
+                raise SweepError(f"detector {d['spec']!r} is in both {srcs[j]} and {s} (--supersede takes it "
+                                 "from the last sweep given)")
+            if j is not None:
+                earlier = replaced.get(j, {}).pop(d["spec"], [])
+                replaced.setdefault(i, {})[d["spec"]] = [*earlier, str(rels[j])]
+            owner[d["spec"]] = i
+    detectors, points, thresholds, missing, combined_from = [], [], [], [], []
+    for i, (rel, sw_) in enumerate(zip(rels, sweeps)):
+        mine = {d["spec"] for d in sw_["detectors"] if owner[d["spec"]] == i}
+        if not mine:
+            raise SweepError(f"every detector of {srcs[i]} is taken from a later sweep: leave it out")
+        detectors += [{**d, "dir": str(rel / d["dir"])} for d in sw_["detectors"] if d["spec"] in mine]
+        points += [{**p, "run_dir": str(rel / p["run_dir"])} for p in sw_["points"] if p["detector"] in mine]
+        thresholds += [c for c in sw_["thresholds"] if c["detector"] in mine]
+        missing += [{**m, "path": str(rel / m["path"])} for m in sw_["missing"] if m["detector"] in mine]
+        entry = {"dir": str(rel), "detectors": [d["spec"] for d in sw_["detectors"] if d["spec"] in mine]}
+        if replaced.get(i):
+            entry["superseded"] = replaced[i]
+        combined_from.append(entry)
     # the order of build_sweep: factor by factor, detector by detector, level by level
     f_ix = {f: i for i, f in enumerate(first["factors"])}
     d_ix = {d["spec"]: i for i, d in enumerate(detectors)}
@@ -807,7 +823,15 @@ def format_report(sweep: dict, plots: dict | None = None) -> str:
     lines += ["", f"SR: {sweep['sr']}. Against level 0: {sweep['paired_test']}, B - A = the level less level 0 "
               "(p-values Holm-adjusted over the levels of one factor and detector in `sweep.json`)."]
     if sweep.get("combined_from"):
-        parts = [f"`{c['dir']}` (" + ", ".join(f"`{d}`" for d in c["detectors"]) + ")" for c in sweep["combined_from"]]
+        def part(c: dict) -> str:
+            text = f"`{c['dir']}` (" + ", ".join(f"`{d}`" for d in c["detectors"]) + ")"
+            gone = c.get("superseded") or {}
+            if gone:
+                text += " (re-runs, replacing " + ", ".join(
+                    f"`{d}` of " + ", ".join(f"`{x}`" for x in dirs) for d, dirs in gone.items()) + ")"
+            return text
+
+        parts = [part(c) for c in sweep["combined_from"]]
         lines += ["", "Combined from the sweeps " + ", ".join(parts) + " (`sbgrasp sweep --combine`): the same "
                   "protocol, seed, trials and harsh values, so every point is paired with every other; each "
                   "sweep's own report says how it was run."]

@@ -44,6 +44,9 @@ def register(sub) -> None:
     p.add_argument("--combine", nargs="+", metavar="DIR",
                    help="run nothing: one sweep.json, report.md and plots in --out from these sweeps' sweep.json "
                         "(the same protocol, seed, levels, trials and harsh values; other detectors)")
+    p.add_argument("--supersede", action="store_true",
+                   help="with --combine: a detector in several sweeps is taken from the last one given (a re-run), "
+                        "and the report names the sweep it replaced")
     p.add_argument("--no-run-reports", action="store_true",
                    help="skip each run's own report.md / report.html (the sweep's report is written)")
     p.set_defaults(func=run_sweep_cmd)
@@ -58,14 +61,16 @@ def run_sweep_cmd(args) -> int:
         if given:
             raise UserError(f"--combine writes the report of finished sweeps; it takes no {', '.join(given)}")
         try:
-            kind = sw.combine_sweeps(args.combine, args.out, write=False)["kind"]
+            kind = sw.combine_sweeps(args.combine, args.out, write=False, supersede=args.supersede)["kind"]
             if kind != args.kind:
                 raise UserError(f"the sweeps combined are of kind {kind}, not {args.kind}")
-            result = sw.combine_sweeps(args.combine, args.out)
+            result = sw.combine_sweeps(args.combine, args.out, supersede=args.supersede)
         except sw.SweepError as e:
             raise UserError(str(e)) from None
         _print_result(result, args.out)
         return 0
+    if args.supersede:
+        raise UserError("--supersede applies to --combine")
     if args.report_only:
         given = _run_options_given(args)
         if given:
