@@ -176,3 +176,55 @@ def test_deep_anchor_puts_the_fingertips_4_cm_below_the_top_and_never_deeper():
     np.testing.assert_allclose(out[:, DEPTH], MAX_DEPTH_M)
     np.testing.assert_allclose(out[:, 15], HEIGHT_M, atol=0.0021)
     assert rise[0] > 0.0 and rise[1] < 0.0            # back along the approach, and forward onto the top
+
+
+def _box_top(length_m, width_m, spacing=0.002):
+    """World = camera frame points of a box's top face at ``HEIGHT_M``: ``length_m`` along x,
+    ``width_m`` along y, centred on the origin."""
+    xs = np.arange(-length_m / 2, length_m / 2 + 1e-9, spacing)
+    ys = np.arange(-width_m / 2, width_m / 2 + 1e-9, spacing)
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    return np.column_stack([X.ravel(), Y.ravel(), np.full(X.size, HEIGHT_M)])
+
+
+def test_narrow_way_turns_a_hand_closing_along_a_box_to_close_across_it():
+    from sbgrasp.detectors.learned import FIT_CLEARANCE_M, narrow_way_grasps
+    from sbgrasp.grasp import ROT, TRANS, WIDTH
+    from sbgrasp.nn.collision import JawFit
+
+    fitter = JawFit(_box_top(0.076, 0.036))       # 76 x 36 mm: along x the hand opens 96 mm
+    g = fitter.fit(np.repeat(_top_down_grasp(0.0, width_m=0.1), 3, axis=0), clearance_m=FIT_CLEARANCE_M, center=True)
+    assert abs(g[0, WIDTH] - (0.076 + 2 * FIT_CLEARANCE_M)) < 0.003
+    before = g.copy()
+    eligible = np.array([True, False, True])
+    too_wide = np.zeros(3, dtype=bool)
+    g[2, WIDTH] = 0.06                            # narrower than the rule's 70 mm: left as it is
+    before[2] = g[2]
+    turned = narrow_way_grasps(g, _inp(), fitter, eligible, too_wide)
+    assert turned.tolist() == [True, False, False]
+    R = g[0, ROT].reshape(3, 3)
+    np.testing.assert_allclose(R[:, 0], [0.0, 0.0, -1.0], atol=1e-12)      # still straight down
+    assert abs(R[0, 1]) < np.sin(np.deg2rad(16))                           # closing along y: across the box
+    assert abs(g[0, WIDTH] - (0.036 + 2 * FIT_CLEARANCE_M)) < 0.004
+    assert np.hypot(*g[0, TRANS][:2]) < 0.003                              # still over the middle
+    np.testing.assert_array_equal(g[1:], before[1:])
+    # a hand whose part overfills the stroke along x (a 130 mm box) is turned wherever it then fits
+    fitter = JawFit(_box_top(0.13, 0.04))
+    g = fitter.fit(_top_down_grasp(0.0, width_m=0.1), clearance_m=FIT_CLEARANCE_M, center=True)
+    assert narrow_way_grasps(g, _inp(), fitter, np.array([True]), np.array([True])).tolist() == [True]
+    assert g[0, WIDTH] < 0.065
+
+
+def test_narrow_way_leaves_a_can_and_a_tilted_hand_alone():
+    from sbgrasp.detectors.learned import FIT_CLEARANCE_M, narrow_way_grasps
+    from sbgrasp.grasp import ROT, rotation_from_approach
+    from sbgrasp.nn.collision import JawFit
+
+    fitter = JawFit(_can())                       # a 69 mm can seen from above: every way is as wide
+    g = fitter.fit(np.repeat(_top_down_grasp(0.0, width_m=0.1), 2, axis=0), clearance_m=FIT_CLEARANCE_M, center=True)
+    g[1, ROT] = rotation_from_approach(np.array([[np.sin(0.3), 0.0, -np.cos(0.3)]]), 0.0)[0].reshape(9)
+    before = g.copy()
+    assert g[0, 1] >= 0.07
+    turned = narrow_way_grasps(g, _inp(), fitter, np.ones(2, dtype=bool), np.zeros(2, dtype=bool))
+    assert not turned.any()
+    np.testing.assert_array_equal(g, before)

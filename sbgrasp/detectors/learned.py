@@ -27,9 +27,9 @@ fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.0
 ``cluster_max_seeds`` / ``cluster_max_votes`` (OBS: the mean shift's seed and vote caps; default
 ``CLUSTER_MAX_SEEDS`` = 256, or the seg net's ``ms_max_seeds`` if lower, / ``CLUSTER_MAX_VOTES`` = 2048),
 ``thin_parts`` (default True: parts lower than the table noise lets single points show, below),
-``centre_closing`` / ``snap_upright_deg`` / ``top_anchor`` / ``thin_part_precedence`` (the can steps,
-below; default on: ``CENTRE_CLOSING`` where ``fit_width="center"``, ``SNAP_UPRIGHT_DEG`` = 10,
-``TOP_ANCHOR`` = ``"deep"``, ``THIN_PART_PRECEDENCE``).
+``centre_closing`` / ``snap_upright_deg`` / ``top_anchor`` / ``thin_part_precedence`` / ``narrow_way``
+(the can steps, below; default on but the last: ``CENTRE_CLOSING`` where ``fit_width="center"``,
+``SNAP_UPRIGHT_DEG`` = 10, ``TOP_ANCHOR`` = ``"deep"``, ``THIN_PART_PRECEDENCE``; ``NARROW_WAY`` off).
 ``settings()`` returns them all, as the trial runner records them.
 
 **Can steps** (issue 28: on ``isolated_cans`` the networks' grasps closed on off-centre chords,
@@ -47,6 +47,11 @@ a candidate a step moved that then fails them is tried once more as it was:
 - ``top_anchor``: after the jaw fit the grasp point moves back along the approach to the top of
   what is between the jaws, the fingertips at most (``"deep"``: exactly) ``MAX_DEPTH_M`` below it
   (:func:`anchor_to_top`);
+- ``narrow_way`` (default off, ``NARROW_WAY``): after the jaw fit, a straight-down hand opened at
+  least ``NARROW_MIN_WIDTH_M`` (or whose part overfills the stroke) turns about the vertical to the
+  narrowest way across what is between its jaws, where that is ``NARROW_GAIN_M`` narrower
+  (:func:`narrow_way_grasps`; on novel shapes the networks' wide top-down grasps closed along a
+  part's long side, and slipped or struck it, where the antipodal sampler closed across it);
 - ``thin_part_precedence``: a candidate these steps moved onto a thin part (its grasp point over
   one, seen from above: :func:`over_thin_part`) becomes a thin-part grasp, across the part (on a
   flat key the moved hands otherwise closed along it, 65-82 mm open on a 60 x 25 mm key). It acts
@@ -139,6 +144,13 @@ SNAP_UPRIGHT_DEG = 10.0
 TOP_ANCHOR = "deep"
 #: a hand the can steps moved onto a thin part becomes a thin-part grasp (chosen on isolated_thin)
 THIN_PART_PRECEDENCE = True
+#: narrow_way: a straight-down hand opened at least NARROW_MIN_WIDTH_M (or overfilling the stroke) is
+#: turned about the vertical to the narrowest way across what is between its jaws when that is at
+#: least NARROW_GAIN_M narrower (off by default: judged on the dev protocols, docs/results/shapes_dev)
+NARROW_WAY = False
+NARROW_MIN_WIDTH_M = 0.07
+NARROW_GAIN_M = 0.015
+NARROW_UPRIGHT_COS = float(np.cos(np.radians(1.0)))   # straight down: within 1 degree (after the snap)
 
 _MODEL_CACHE: dict = {}
 
@@ -388,6 +400,35 @@ def thin_part_grasps(grasps: np.ndarray, inp: DetectorInput, fitter, num_angles:
     return g
 
 
+def narrow_way_grasps(batch: np.ndarray, inp: DetectorInput, fitter, eligible: np.ndarray, too_wide: np.ndarray,
+                      clearance_m: float = FIT_CLEARANCE_M, center: bool = True,
+                      min_width_m: float = NARROW_MIN_WIDTH_M, gain_m: float = NARROW_GAIN_M) -> np.ndarray:
+    """The narrow way (in place): camera-frame hands ``batch`` (n, 17), already jaw-fitted, that are
+    ``eligible``, straight down (world approach within 1 degree of -z) and opened at least
+    ``min_width_m`` (or ``too_wide``: their part overfills the stroke) are turned about the vertical
+    to the in-plane angle whose points in reach span least (:func:`thin_part_grasps`) and fitted
+    again; a turned hand replaces its row where its opening is at least ``gain_m`` narrower (a
+    ``too_wide`` one wherever it fits the stroke). Returns the (n,) bool mask of replaced rows."""
+    from sbgrasp.grasp import MAX_WIDTH_M, WIDTH
+
+    out = np.zeros(len(batch), dtype=bool)
+    if len(batch) == 0:
+        return out
+    _, R, _ = _world_grasps(batch, inp)
+    down = -R[:, 2, 0] >= NARROW_UPRIGHT_COS
+    cand = np.asarray(eligible, dtype=bool) & down & ((batch[:, WIDTH] >= min_width_m) | np.asarray(too_wide, bool))
+    if not cand.any():
+        return out
+    idx = np.flatnonzero(cand)
+    alt = thin_part_grasps(batch[idx], inp, fitter, clearance_m=clearance_m)
+    alt = fitter.fit(alt, clearance_m=clearance_m, center=center)
+    now = np.where(np.asarray(too_wide, bool)[idx], np.inf, batch[idx, WIDTH])
+    better = (alt[:, WIDTH] <= now - gain_m) & (alt[:, WIDTH] <= MAX_WIDTH_M)
+    batch[idx[better]] = alt[better]
+    out[idx[better]] = True
+    return out
+
+
 def _band_segments(y: np.ndarray, band: np.ndarray, gap_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per band (rows of ``band``, (K, p) bool over the points' closing-axis coordinates ``y`` (p,),
     metres), the contiguous run of its points around ``y = 0`` that no gap wider than ``gap_m``
@@ -596,7 +637,8 @@ def anchor_to_top(grasps: np.ndarray, points: np.ndarray, tree=None, max_depth_m
 
 
 #: the can steps' settings as a run made before they existed ran them: off
-CAN_STEPS_OFF = {"centre_closing": False, "snap_upright_deg": 0.0, "top_anchor": False, "thin_part_precedence": False}
+CAN_STEPS_OFF = {"centre_closing": False, "snap_upright_deg": 0.0, "top_anchor": False, "thin_part_precedence": False,
+                 "narrow_way": False}
 
 
 def default_centre_closing(fit_width) -> bool:
@@ -620,11 +662,14 @@ def can_step_settings(kwargs: dict | None = None, recorded: dict | None = None) 
             centre = default_centre_closing(kw.get("fit_width", "center"))
         got = {"centre_closing": centre, "snap_upright_deg": kw.get("snap_upright_deg", SNAP_UPRIGHT_DEG),
                "top_anchor": kw.get("top_anchor", TOP_ANCHOR),
-               "thin_part_precedence": kw.get("thin_part_precedence", THIN_PART_PRECEDENCE)}
+               "thin_part_precedence": kw.get("thin_part_precedence", THIN_PART_PRECEDENCE),
+               "narrow_way": kw.get("narrow_way", NARROW_WAY)}
     anchor = got["top_anchor"]
     out = {"centre_closing": bool(got["centre_closing"]), "snap_upright_deg": float(got["snap_upright_deg"]),
            "top_anchor": anchor if anchor == "deep" else bool(anchor)}
-    moves = out["centre_closing"] or out["snap_upright_deg"] > 0 or bool(out["top_anchor"])
+    # the narrow way turns straight-down hands only: it acts where the upright snap makes them
+    out["narrow_way"] = bool(got["narrow_way"]) and out["snap_upright_deg"] > 0
+    moves = out["centre_closing"] or out["snap_upright_deg"] > 0 or bool(out["top_anchor"]) or out["narrow_way"]
     out["thin_part_precedence"] = bool(got["thin_part_precedence"]) and moves
     return out
 
@@ -642,7 +687,8 @@ class LearnedDetector:
                  fit_clearance_m: float = FIT_CLEARANCE_M, cluster_max_seeds: int | None = None,
                  cluster_max_votes: int = CLUSTER_MAX_VOTES, thin_parts: bool = True,
                  centre_closing: bool | None = None, snap_upright_deg: float = SNAP_UPRIGHT_DEG,
-                 top_anchor: bool | str = TOP_ANCHOR, thin_part_precedence: bool = THIN_PART_PRECEDENCE):
+                 top_anchor: bool | str = TOP_ANCHOR, thin_part_precedence: bool = THIN_PART_PRECEDENCE,
+                 narrow_way: bool = NARROW_WAY):
         import torch
 
         if strategy not in ("plain", "fs", "obs"):
@@ -709,6 +755,11 @@ class LearnedDetector:
         if not isinstance(thin_part_precedence, (bool, np.bool_)):
             raise ValueError(f"thin_part_precedence must be true or false, got {thin_part_precedence!r}")
         self.thin_part_precedence = bool(thin_part_precedence)
+        if not isinstance(narrow_way, (bool, np.bool_)):
+            raise ValueError(f"narrow_way must be true or false, got {narrow_way!r}")
+        if narrow_way and not fit_width:
+            raise ValueError("narrow_way needs a jaw fit (fit_width true or 'center'): it compares fitted openings")
+        self.narrow_way = bool(narrow_way)
         self.fg_height_m = float(fg_height_m)
         if not 0.0 <= self.fg_height_m <= 0.2:
             raise ValueError(f"fg_height_m must be in [0, 0.2] m, got {fg_height_m!r}")
@@ -743,7 +794,8 @@ class LearnedDetector:
                "all_seeds": self.all_seeds, "read": self.decode.get("read"), "crop_margin_m": self.crop_margin_m,
                "fg_height_m": self.fg_height_m, "thin_parts": self.thin_parts, "centre_closing": self.centre_closing,
                "snap_upright_deg": self.snap_upright_deg, "top_anchor": self.top_anchor,
-               "thin_part_precedence": self.thin_part_precedence, "fit_width": self.fit_width,
+               "thin_part_precedence": self.thin_part_precedence, "narrow_way": self.narrow_way,
+               "fit_width": self.fit_width,
                "fit_clearance_m": self.fit_clearance_m,
                "upright_power": self.upright_power, "seed": self.seed, "weights": weights(self.weights_file)}
         if self.seg_model is not None:
@@ -847,7 +899,7 @@ class LearnedDetector:
 
             detector = ModelFreeCollisionDetector(cd_cloud, self.collision_config)
         checked = table_ok = cd_ok = checked_thin = centred = snapped_n = anchored = kept_unmoved = rejected_wide = 0
-        onto_thin = 0
+        onto_thin = narrowed = 0
         t_fit = 0.0
         for r in range(int(rank.max()) + 1 if len(order) else 0):
             pick = (rank == r) & (chosen[group] < 0)
@@ -864,6 +916,7 @@ class LearnedDetector:
             too_wide = np.zeros(len(rows), dtype=bool)   # the part's widest section overfills the stroke
             fitted = np.zeros(len(rows), dtype=bool)     # the centring fitted the jaws already
             unmoved = batch.copy()
+            wide_unturned = np.zeros(len(rows), dtype=bool)   # too wide as they were, turned narrow
             if self.snap_upright_deg > 0 and (~on_thin).any():
                 batch[~on_thin], snapped = snap_upright(batch[~on_thin], inp, self.snap_upright_deg)
                 moved[~on_thin] = snapped
@@ -878,6 +931,13 @@ class LearnedDetector:
             if fitter is not None and self.fit_width and not fitted.all():
                 batch[~fitted] = fitter.fit(batch[~fitted], clearance_m=self.fit_clearance_m,
                                             center=self.fit_width == "center")
+            if self.narrow_way and fitter is not None and len(fitter.points) and (~on_thin).any():
+                turned = narrow_way_grasps(batch, inp, fitter, ~on_thin, too_wide, self.fit_clearance_m,
+                                           center=self.fit_width == "center")
+                moved |= turned
+                wide_unturned |= too_wide          # (their own line stays too wide: never retried)
+                too_wide &= ~turned
+                narrowed += int(turned.sum())
             if tree is not None and self.top_anchor and (~on_thin).any():
                 before = batch[~on_thin]
                 batch[~on_thin], rise = anchor_to_top(before, fitter.points, tree, deep=self.top_anchor == "deep")
@@ -901,7 +961,7 @@ class LearnedDetector:
             ok &= ~too_wide
             rejected_wide += int(too_wide.sum())
             if detector is not None and moved.any():  # a moved line that fails: the candidate's own line
-                back = moved & ~ok & ~too_wide
+                back = moved & ~ok & ~too_wide & ~wide_unturned
                 if back.any():
                     t = time.perf_counter()
                     retry = unmoved[back]
@@ -924,6 +984,8 @@ class LearnedDetector:
             if self.centre_closing or self.snap_upright_deg > 0 or self.top_anchor:
                 counts.update(centred=centred, snapped=snapped_n, anchored=anchored, kept_unmoved=kept_unmoved,
                               too_wide=rejected_wide, onto_thin=onto_thin)
+            if self.narrow_way:
+                counts["narrowed"] = narrowed
         return g[chosen[chosen >= 0]], t_fit
 
     @staticmethod
