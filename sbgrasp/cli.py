@@ -152,7 +152,26 @@ def _looks_like_a_bug(exc: BaseException) -> bool:
     return False
 
 
+def run() -> None:
+    """The ``sbgrasp`` program (the console script and ``python -m sbgrasp.cli``): :func:`main`, then
+    the exit without the interpreter's teardown. Every result is on disk when ``main`` returns
+    (written atomically, streams flushed here, the ``atexit`` handlers run: Ray's shutdown,
+    multiprocessing's joins, logging); what is skipped is the freeing of about a thousand modules
+    and a last garbage collection, 0.1-0.3 s of every short run (``benchmarks/bench_trials.py``).
+    An exception out of ``main`` (a bug) exits as Python does, with its traceback."""
+    import atexit
+
+    code = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing left to say
+            pass
+    atexit._run_exitfuncs()
+    os._exit(code)
+
+
 if __name__ == "__main__":
     # ``python -m sbgrasp.cli``: the exception classes main catches are sbgrasp.cli_support's, the
     # ones the command modules raise
-    sys.exit(main())
+    run()

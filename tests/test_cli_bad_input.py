@@ -265,10 +265,28 @@ def test_sbgrasp_traceback_shows_the_traceback_of_a_user_error(monkeypatch, bad)
 def _run(args: list[str], module: bool = False, timeout: int = 300) -> subprocess.CompletedProcess:
     exe = [sys.executable, "-m", "sbgrasp.cli"] if module else [str(Path(sys.executable).parent / "sbgrasp")]
     if not module and not Path(exe[0]).exists():
-        exe = [sys.executable, "-c", "import sys; from sbgrasp.cli import main; sys.exit(main())"]
+        exe = [sys.executable, "-c", "from sbgrasp.cli import run; run()"]
     env = {k: v for k, v in os.environ.items() if k != "SBGRASP_TRACEBACK"}
     return subprocess.run(exe + args, capture_output=True, text=True, timeout=timeout, cwd=REPO,
                           env=dict(env, PYTHONPATH=str(REPO), OMP_NUM_THREADS="1"))
+
+
+def test_the_program_exits_with_mains_status_after_flushing_and_the_atexit_handlers(tmp_path):
+    """``sbgrasp.cli.run`` skips the interpreter's teardown: block-buffered output still arrives
+    whole, atexit handlers still run, and the status is main's."""
+    code = ("import atexit, sys; from sbgrasp import cli; "
+            "flag = sys.argv[1]; atexit.register(lambda: open(flag, 'w').write('ran')); "
+            "sys.argv = ['sbgrasp', *sys.argv[2:]]; cli.run()")
+    flag = tmp_path / "atexit_ran"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    ok = subprocess.run([sys.executable, "-c", code, str(flag), "assets", "list", "--json", "--scale-class", "GSS"],
+                        capture_output=True, text=True, timeout=300, cwd=REPO, env=env)
+    assert ok.returncode == 0, ok.stderr
+    assert json.loads(ok.stdout) and flag.read_text() == "ran"
+    flag.unlink()
+    bad = subprocess.run([sys.executable, "-c", code, str(flag), "trials", "isolated", "--detector", "nosuch",
+                          "--out", str(tmp_path / "o")], capture_output=True, text=True, timeout=300, cwd=REPO, env=env)
+    assert bad.returncode == 2 and "unknown detector" in bad.stderr and flag.read_text() == "ran"
 
 
 @pytest.mark.parametrize("module", [False, True], ids=["sbgrasp", "python-m"])

@@ -30,14 +30,19 @@
 
 from __future__ import annotations
 
-from sbgrasp.data.annotate import AnnotationConfig
-from sbgrasp.data.generate import DatasetConfig, ViewConfig
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported where a preset is built: the command line needs only the names
+    from sbgrasp.data.generate import DatasetConfig
 
 PRESETS = ("tiny", "ci", "default", "large", "wide", "ap_test", "paper")
 
 
 def preset(name: str) -> DatasetConfig:
     """The named :class:`DatasetConfig`; raises ValueError naming the choices."""
+    from sbgrasp.data.annotate import AnnotationConfig
+    from sbgrasp.data.generate import DatasetConfig, ViewConfig
+
     if name == "tiny":
         return DatasetConfig(
             name="tiny", seed=7,

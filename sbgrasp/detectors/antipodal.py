@@ -49,6 +49,12 @@ class AntipodalDetector:
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
     privileged: bool = False
 
+    def warm_up(self) -> None:
+        """Import Open3D (the normals' KD search), about 0.4 s a first ``detect`` would pay."""
+        from sbgrasp.core.open3d_import import load_open3d
+
+        load_open3d()
+
     def detect(self, inp: DetectorInput) -> np.ndarray:
         pts = inp.point_cloud("world")
         lo = np.asarray(inp.workspace_min_m)

@@ -66,6 +66,8 @@ class Detector(Protocol):
     """Anything with ``name`` and ``detect(inp) -> (N, 17) array`` (camera frame, score-sorted).
 
     Set ``privileged = True`` to receive ground truth in ``inp.privileged`` (clearly marked in results).
+    Optional ``warm_up()``: the imports a first ``detect`` would pay for (no simulator, no state
+    another thread could see); a trial worker runs it in a thread while its environment builds.
     """
 
     name: str

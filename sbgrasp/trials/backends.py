@@ -122,6 +122,35 @@ class _WorkerDetector:
                 pass
 
 
+def _warm_up_in_background(detector):
+    """A started thread running the loaded detector's ``warm_up()`` (see
+    :class:`sbgrasp.detectors.base.Detector`), or None where it has none. The thread's ``seconds``
+    is how long the warm-up took; an error in it is left for the first ``detect`` to raise."""
+    import threading
+
+    det = detector.__dict__.get("_det")
+    warm = None
+    for obj in (det, getattr(det, "inner", None)):
+        warm = getattr(obj, "warm_up", None) if obj is not None else None
+        if callable(warm):
+            break
+    if not callable(warm):
+        return None
+
+    def run():
+        t = time.perf_counter()
+        try:
+            warm()
+        except Exception:  # noqa: BLE001 - detect() raises the real error, as a trial's
+            pass
+        thread.seconds = round(time.perf_counter() - t, 4)
+
+    thread = threading.Thread(target=run, name="sbgrasp-warm-up", daemon=True)
+    thread.seconds = None
+    thread.start()
+    return thread
+
+
 class _TrialWorker:
     """Lives in a worker: one environment and one detector, reused across trials.
 
@@ -136,15 +165,20 @@ class _TrialWorker:
         self.protocol = Protocol.from_dict(job.protocol)
         t0 = time.perf_counter()
         self.detector = _WorkerDetector(job)
+        warming = _warm_up_in_background(self.detector)   # (the detector's imports, beside the env's build)
         t1 = time.perf_counter()
         self.env = make_env(self.protocol, render=job.video != "none")
         t2 = time.perf_counter()
+        if warming is not None:
+            warming.join()
         self.attribution = None
         if job.attribute_failures:
             from sbgrasp.detectors.physics_oracle import attribution_oracle
 
             self.attribution = attribution_oracle()
         self.timings_s = {"detector": t1 - t0, "env": t2 - t1, "attribution": time.perf_counter() - t2}
+        if warming is not None:
+            self.timings_s["warm_up"] = warming.seconds
         torch = sys.modules.get("torch")  # only a detector that uses torch has loaded it: never import it here
         if torch is not None:
             torch.set_num_threads(job.threads_per_worker)

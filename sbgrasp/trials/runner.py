@@ -462,11 +462,13 @@ class _Progress:
             self.placed = int(finished.get("placed", 0))
             self.removed = int(finished.get("removed", 0))
         self.bar = None
-        if enabled:
+        self.enabled = bool(enabled)
+        # a bar on a terminal, or wherever SBGRASP_PROGRESS=1 asks for one (tqdm is not imported
+        # where none is shown: a tenth of a second of every short run)
+        if enabled and (sys.stderr.isatty() or os.environ.get("SBGRASP_PROGRESS") == "1"):
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, initial=done, unit="trial", dynamic_ncols=True,
-                            disable=not sys.stderr.isatty() and os.environ.get("SBGRASP_PROGRESS") != "1")
+            self.bar = tqdm(total=total, initial=done, unit="trial", dynamic_ncols=True)
             if done and self.attempts:
                 self._post()
 
@@ -483,9 +485,12 @@ class _Progress:
         self._post()
 
     def error(self, spec, message: str) -> None:
+        line = f"trial {spec.index} failed: {message.strip().splitlines()[-1] if message.strip() else message}"
         if self.bar is not None:
             self.bar.update(1)
-            self.bar.write(f"trial {spec.index} failed: {message.strip().splitlines()[-1] if message.strip() else message}")
+            self.bar.write(line)
+        elif self.enabled:   # no bar shown: the line as the bar would write it
+            print(line, flush=True)
 
     def _post(self) -> None:
         if self.bar is None:
