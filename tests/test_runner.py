@@ -87,6 +87,44 @@ def test_oracle_beats_antipodal_on_same_seeds(tmp_path, gss):
     seeds_a = [t["seed"] for t in load_run(tmp_path / "a").trials]
     assert sorted(seeds_o) == sorted(seeds_a)
     assert s_o["sr"] > s_a["sr"]
+    # the sampler's Open3D import ran beside the environment's build, and its time is recorded
+    startup = json.loads((tmp_path / "a" / "config.json").read_text())["startup_s"]
+    assert startup["warm_up"] > 0 and "warm_up" not in json.loads((tmp_path / "o" / "config.json").read_text())[
+        "startup_s"]
+
+
+def test_a_detectors_warm_up_runs_in_a_thread_and_its_errors_wait_for_detect():
+    import threading
+
+    from sbgrasp.trials.backends import _warm_up_in_background
+
+    class Holder:  # a worker's detector: the loaded one under _det (a wrapper's under .inner)
+        def __init__(self, det):
+            self._det = det
+
+    seen = []
+
+    class Warm:
+        def warm_up(self):
+            seen.append(threading.current_thread().name)
+
+    class Failing:
+        def warm_up(self):
+            raise ImportError("no such module")
+
+    class Wrapper:
+        def __init__(self, inner):
+            self.inner = inner
+
+    for det in (Warm(), Wrapper(Warm())):
+        t = _warm_up_in_background(Holder(det))
+        t.join()
+        assert t.seconds is not None
+    assert seen == ["sbgrasp-warm-up", "sbgrasp-warm-up"]
+    t = _warm_up_in_background(Holder(Failing()))
+    t.join()
+    assert t.seconds is not None                          # finished; the error is detect's to raise
+    assert _warm_up_in_background(Holder(object())) is None and _warm_up_in_background(Holder(None)) is None
 
 
 def _figures(summary):
