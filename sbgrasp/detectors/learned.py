@@ -667,8 +667,10 @@ def can_step_settings(kwargs: dict | None = None, recorded: dict | None = None) 
     anchor = got["top_anchor"]
     out = {"centre_closing": bool(got["centre_closing"]), "snap_upright_deg": float(got["snap_upright_deg"]),
            "top_anchor": anchor if anchor == "deep" else bool(anchor)}
-    # the narrow way turns straight-down hands only: it acts where the upright snap makes them
-    out["narrow_way"] = bool(got["narrow_way"]) and out["snap_upright_deg"] > 0
+    # the narrow way turns straight-down, jaw-fitted hands only: it acts where the upright snap makes
+    # them and a jaw fit measures them
+    fit = (recorded if recorded is not None else (kwargs or {})).get("fit_width", "center")
+    out["narrow_way"] = bool(got["narrow_way"]) and out["snap_upright_deg"] > 0 and bool(fit)
     moves = out["centre_closing"] or out["snap_upright_deg"] > 0 or bool(out["top_anchor"]) or out["narrow_way"]
     out["thin_part_precedence"] = bool(got["thin_part_precedence"]) and moves
     return out
@@ -757,8 +759,6 @@ class LearnedDetector:
         self.thin_part_precedence = bool(thin_part_precedence)
         if not isinstance(narrow_way, (bool, np.bool_)):
             raise ValueError(f"narrow_way must be true or false, got {narrow_way!r}")
-        if narrow_way and not fit_width:
-            raise ValueError("narrow_way needs a jaw fit (fit_width true or 'center'): it compares fitted openings")
         self.narrow_way = bool(narrow_way)
         self.fg_height_m = float(fg_height_m)
         if not 0.0 <= self.fg_height_m <= 0.2:
@@ -931,7 +931,7 @@ class LearnedDetector:
             if fitter is not None and self.fit_width and not fitted.all():
                 batch[~fitted] = fitter.fit(batch[~fitted], clearance_m=self.fit_clearance_m,
                                             center=self.fit_width == "center")
-            if self.narrow_way and fitter is not None and len(fitter.points) and (~on_thin).any():
+            if self.narrow_way and self.fit_width and fitter is not None and len(fitter.points) and (~on_thin).any():
                 turned = narrow_way_grasps(batch, inp, fitter, ~on_thin, too_wide, self.fit_clearance_m,
                                            center=self.fit_width == "center")
                 moved |= turned

@@ -44,7 +44,8 @@ def load_for_evaluation(spec: str, **kwargs):
     ``full``, ``full+fs``, ``full+obs``, also as ``NAME@WEIGHTS``) emits one grasp per seed over
     every seed (``all_seeds=True``), as graspnet-baseline's evaluation does, and as the network
     made it: no deployment preference (``fit_width=False``, ``upright_power=0``, ``thin_parts=False``,
-    and none of the can steps: ``centre_closing=False``, ``snap_upright_deg=0``, ``top_anchor=False``;
+    and none of the can steps: ``centre_closing=False``, ``snap_upright_deg=0``, ``top_anchor=False``,
+    ``narrow_way=False``;
     the Table 1 / 2 analogues score the networks, the trials score the deployed detectors). The
     trial runner keeps its own top-k of the default output."""
     from sbgrasp.detectors.learned import LEARNED_DETECTORS
@@ -58,6 +59,7 @@ def load_for_evaluation(spec: str, **kwargs):
         kwargs.setdefault("centre_closing", False)
         kwargs.setdefault("snap_upright_deg", 0.0)
         kwargs.setdefault("top_anchor", False)
+        kwargs.setdefault("narrow_way", False)
     return load_detector(spec, **kwargs)
 
 
