@@ -534,6 +534,13 @@ def test_can_steps_are_on_by_default_validated_recorded_and_counted(observation,
     assert can_step_settings({**CAN_STEPS_OFF, "thin_part_precedence": True}) == can_step_settings(recorded={})
     assert can_step_settings(recorded=s) == can_step_settings({})
     assert can_step_settings(recorded={**s, "thin_part_precedence": False})["thin_part_precedence"] is False
+    # the narrow way: on by default, off in a run recorded before it, inert without a jaw fit or the snap
+    assert s["narrow_way"] is True and can_step_settings({})["narrow_way"] is True
+    assert can_step_settings(recorded={k: v for k, v in s.items() if k != "narrow_way"})["narrow_way"] is False
+    assert can_step_settings({"fit_width": False})["narrow_way"] is False
+    assert can_step_settings({"snap_upright_deg": 0.0})["narrow_way"] is False
+    with pytest.raises(ValueError, match="narrow_way"):
+        _detector("baseline", tiny_weights, narrow_way="no")
     inp = _inp(observation)
     det = _detector("baseline", tiny_weights, centre_closing=True, snap_upright_deg=10.0, top_anchor=True).inner
     g = det.detect(inp)

@@ -28,8 +28,8 @@ fit's margin per side past the visible points; default ``FIT_CLEARANCE_M`` = 0.0
 ``CLUSTER_MAX_SEEDS`` = 256, or the seg net's ``ms_max_seeds`` if lower, / ``CLUSTER_MAX_VOTES`` = 2048),
 ``thin_parts`` (default True: parts lower than the table noise lets single points show, below),
 ``centre_closing`` / ``snap_upright_deg`` / ``top_anchor`` / ``thin_part_precedence`` / ``narrow_way``
-(the can steps, below; default on but the last: ``CENTRE_CLOSING`` where ``fit_width="center"``,
-``SNAP_UPRIGHT_DEG`` = 10, ``TOP_ANCHOR`` = ``"deep"``, ``THIN_PART_PRECEDENCE``; ``NARROW_WAY`` off).
+(the can steps, below; default on: ``CENTRE_CLOSING`` where ``fit_width="center"``,
+``SNAP_UPRIGHT_DEG`` = 10, ``TOP_ANCHOR`` = ``"deep"``, ``THIN_PART_PRECEDENCE``, ``NARROW_WAY``).
 ``settings()`` returns them all, as the trial runner records them.
 
 **Can steps** (issue 28: on ``isolated_cans`` the networks' grasps closed on off-centre chords,
@@ -47,7 +47,7 @@ a candidate a step moved that then fails them is tried once more as it was:
 - ``top_anchor``: after the jaw fit the grasp point moves back along the approach to the top of
   what is between the jaws, the fingertips at most (``"deep"``: exactly) ``MAX_DEPTH_M`` below it
   (:func:`anchor_to_top`);
-- ``narrow_way`` (default off, ``NARROW_WAY``): after the jaw fit, a straight-down hand opened at
+- ``narrow_way`` (``NARROW_WAY``): after the jaw fit, a straight-down hand opened at
   least ``NARROW_MIN_WIDTH_M`` (or whose part overfills the stroke) turns about the vertical to the
   narrowest way across what is between its jaws, where that is ``NARROW_GAIN_M`` narrower
   (:func:`narrow_way_grasps`; on novel shapes the networks' wide top-down grasps closed along a
@@ -146,8 +146,9 @@ TOP_ANCHOR = "deep"
 THIN_PART_PRECEDENCE = True
 #: narrow_way: a straight-down hand opened at least NARROW_MIN_WIDTH_M (or overfilling the stroke) is
 #: turned about the vertical to the narrowest way across what is between its jaws when that is at
-#: least NARROW_GAIN_M narrower (off by default: judged on the dev protocols, docs/results/shapes_dev)
-NARROW_WAY = False
+#: least NARROW_GAIN_M narrower (chosen on the dev protocols isolated_shapes, isolated_cans,
+#: isolated_gss_108, isolated_thin and clutter_30: docs/guide/detectors.md#can-steps)
+NARROW_WAY = True
 NARROW_MIN_WIDTH_M = 0.07
 NARROW_GAIN_M = 0.015
 NARROW_UPRIGHT_COS = float(np.cos(np.radians(1.0)))   # straight down: within 1 degree (after the snap)
