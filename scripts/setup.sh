@@ -40,6 +40,9 @@ elif [ -n "${SBGRASP_TORCH_INDEX_URL:-}" ]; then
        "SBGRASP_TORCH_INDEX_URL not used (uninstall torch first to switch builds)"
 fi
 $PY -m pip install -q -e ".[$EXTRAS]"
+# an editable install leaves the package uncompiled; where PYTHONDONTWRITEBYTECODE is set every run
+# would compile it again (about 0.1 s per process at start-up): compile it once, as a wheel install does
+$PY -m compileall -q sbgrasp >/dev/null
 if [[ ",$EXTRAS," == *",ray,"* ]]; then
   $PY -c "import ray; print('Ray', ray.__version__, 'installed (the ray extra)')"
 fi
