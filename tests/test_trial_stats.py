@@ -49,6 +49,17 @@ def test_wilson_edge_cases_and_confidence():
         wilson_interval(1, 2, confidence=1.5)
 
 
+def test_wilson_is_scipys_wilson_interval():
+    from scipy.stats import binomtest
+
+    for n in (1, 2, 7, 30, 60, 240, 258):
+        for k in range(n + 1):
+            for conf in (0.95, 0.9):
+                ci = binomtest(k, n).proportion_ci(confidence_level=conf, method="wilson")
+                want = (0.0 if k == 0 else float(ci.low), 1.0 if k == n else float(ci.high))
+                assert wilson_interval(k, n, confidence=conf) == pytest.approx(want, abs=1e-15, rel=0)
+
+
 def test_wilson_always_contains_the_estimate():
     for n in range(1, 40):
         for k in range(n + 1):

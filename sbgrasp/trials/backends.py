@@ -359,12 +359,9 @@ class LocalPool:
         return self.ready_reports[0]
 
     def run(self, specs: list[TrialSpec], on_attempt, on_trial, on_error, max_retries: int = 1,
-            should_stop: Callable[[], bool] | None = None, extras: dict | None = None,
-            on_released: Callable[[], None] | None = None) -> None:
+            should_stop: Callable[[], bool] | None = None, extras: dict | None = None) -> None:
         """Run ``specs`` on the pool; callbacks as for :func:`run_local`. ``extras`` travel with
-        every trial (``privileged``: the detector's flag as the runner found it). ``on_released()``
-        is called once, when the first worker has no trial left (a core is free from then on)."""
-        released = []
+        every trial (``privileged``: the detector's flag as the runner found it)."""
         pending = list(specs)
         retries: dict[int, int] = {}
         extras = dict(extras or {})
@@ -388,9 +385,6 @@ class LocalPool:
             else:
                 conn.send(None)
                 self._busy.pop(conn)
-                if on_released is not None and not released:
-                    released.append(True)
-                    on_released()
 
         idle, self._idle = self._idle, []
         for conn in idle:
@@ -450,8 +444,7 @@ class LocalPool:
 
 def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_trial, on_error,
               max_retries: int = 1, should_stop: Callable[[], bool] | None = None,
-              pool: LocalPool | None = None, extras: dict | None = None,
-              on_released: Callable[[], None] | None = None) -> None:
+              pool: LocalPool | None = None, extras: dict | None = None) -> None:
     """Run ``specs`` in ``workers`` processes (spawned, so each has its own simulator; one worker
     is still a separate process, so a segfault cannot take the runner down).
 
@@ -459,8 +452,7 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
     ``on_trial(row)``, ``on_error(spec, message, retries, kind)`` (the final failure of a trial;
     ``kind`` in :data:`ERROR_KINDS`). Attempt rows of a trial that later fails are discarded by
     the caller (the trial row is what makes a trial count). ``should_stop``: see the module docstring.
-    ``pool``: workers started earlier (:class:`LocalPool`; closed here); ``on_released``: see
-    :meth:`LocalPool.run`. ``SBGRASP_INLINE=1``
+    ``pool``: workers started earlier (:class:`LocalPool`; closed here). ``SBGRASP_INLINE=1``
     runs the trials in this process instead (tests).
     """
     if pool is None and os.environ.get("SBGRASP_INLINE") == "1":
@@ -469,7 +461,7 @@ def run_local(job: Job, specs: list[TrialSpec], workers: int, on_attempt, on_tri
     pool = pool or LocalPool(job, max(1, min(workers, len(specs))))
     try:
         pool.run(specs, on_attempt, on_trial, on_error, max_retries=max_retries, should_stop=should_stop,
-                 extras=extras, on_released=on_released)
+                 extras=extras)
     finally:
         pool.close()
 

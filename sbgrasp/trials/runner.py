@@ -257,9 +257,6 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
     writer.write_config(config)
     if pool is not None and not todo:
         pool.close()
-    spare_core = (os.cpu_count() or 1) > (pool.workers if pool is not None else 1)
-    if todo and spare_core:
-        _prewarm_summary_imports()  # on a core the workers leave free
     progress = _Progress(len(specs), len(specs) - len(todo), protocol.kind, enabled=options.progress,
                          finished=finished_counts(out) if done else None)
 
@@ -295,8 +292,7 @@ def _run(protocol: Protocol, detector: str, options: RunOptions, out: Path, spec
                         should_stop=should_stop)
             elif options.backend == "local":
                 run_local(job, todo, options.workers, on_attempt, on_trial_seen, on_error, should_stop=should_stop,
-                          pool=pool, extras={"privileged": privileged},
-                          on_released=None if spare_core else _prewarm_summary_imports)
+                          pool=pool, extras={"privileged": privileged})
             else:
                 raise ValueError(f"backend must be 'local' or 'ray', got {options.backend!r}")
     finally:
@@ -372,20 +368,6 @@ def _startup_report(pool: "LocalPool", ready: dict) -> dict:
     t = dict(ready.get("timings_s") or {})
     t["pool_start_to_ready"] = float(ready.get("ready_at", pool.started_at)) - pool.started_at
     return {k: (None if v is None else round(float(v), 4)) for k, v in t.items()}
-
-
-def _prewarm_summary_imports() -> None:
-    """Import what the summary needs (scipy.stats: about a second) in a background thread while the
-    trials run in the workers, so that it is not paid after the last trial."""
-    import threading
-
-    def _load():
-        try:
-            import scipy.stats  # noqa: F401
-        except Exception:  # noqa: BLE001 - the summary will raise the real error
-            pass
-
-    threading.Thread(target=_load, name="sbgrasp-prewarm", daemon=True).start()
 
 
 def _check_same_remote(out: Path, old: dict | None, new: dict | None) -> None:

@@ -61,14 +61,18 @@ def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[f
     successes, n = int(successes), int(n)
     if n < 0 or successes < 0 or successes > n:
         raise ValueError(f"need 0 <= successes <= n, got successes={successes}, n={n}")
-    _z(confidence)  # validates
+    z = _z(confidence)  # validates
     if n == 0:
         return (0.0, 1.0)
-    from scipy.stats import binomtest
-
-    ci = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="wilson")
-    lo = 0.0 if successes == 0 else max(0.0, float(ci.low))
-    hi = 1.0 if successes == n else min(1.0, float(ci.high))
+    # Newcombe (1998) method 3, in the arithmetic of scipy.stats.binomtest(...).proportion_ci(
+    # method="wilson") (within 1e-15 of it: tests/test_trial_stats.py), without importing
+    # scipy.stats (about half a second of every short run's summary)
+    p = successes / n
+    denom = 2 * (n + z ** 2)
+    centre = (2 * n * p + z ** 2) / denom
+    delta = z / denom * math.sqrt(4 * n * p * (1 - p) + z ** 2)
+    lo = 0.0 if successes == 0 else max(0.0, centre - delta)
+    hi = 1.0 if successes == n else min(1.0, centre + delta)
     return (lo, hi)
 
 
