@@ -87,7 +87,9 @@ def main() -> None:
     ap.add_argument("--trials", type=int, default=40, help="isolated trials of the 1- vs 2-worker runs (of isolated_120)")
     ap.add_argument("--startup-runs", type=int, nargs=2, default=(2, 20), metavar=("SHORT", "LONG"),
                     help="trials of the two one-worker runs of the outside start-up measure")
-    ap.add_argument("--pairs", type=int, default=1, help="1- and 2-worker runs, back to back, this many times")
+    ap.add_argument("--pairs", type=int, default=3, help="1- and 2-worker runs, back to back, this many times (median)")
+    ap.add_argument("--startup-repeats", type=int, default=3,
+                    help="the outside start-up measure (a short and a long run, back to back) this many times (median)")
     ap.add_argument("--scenes", type=int, default=2, help="clutter scenes (0: skip)")
     ap.add_argument("--video-trials", type=int, default=4, help="isolated trials with videos (0: skip)")
     ap.add_argument("--json")
@@ -97,14 +99,20 @@ def main() -> None:
     _show("start-up (1 trial)", start)
     out["startup"] = start
     n_short, n_long = args.startup_runs
-    short = cli_run("isolated", args.detector, 1, trials=n_short)
-    long_ = cli_run("isolated", args.detector, 1, trials=n_long)
-    per_trial = (long_["wall_s"] - short["wall_s"]) / (n_long - n_short)
-    outside = short["wall_s"] - n_short * per_trial
-    out["startup_outside"] = {"short_wall_s": short["wall_s"], "long_wall_s": long_["wall_s"],
-                              "trials": [n_short, n_long], "per_trial_s": per_trial, "startup_s": outside}
-    print(f"outside start-up: {n_short} trials {short['wall_s']:.2f} s, {n_long} trials {long_['wall_s']:.2f} s: "
-          f"{per_trial:.3f} s per trial, start-up {outside:.2f} s (goal <= 1.5 s)")
+    repeats = []
+    for _ in range(max(1, args.startup_repeats)):  # back to back, so that both runs of a repeat see the same machine
+        short = cli_run("isolated", args.detector, 1, trials=n_short)
+        long_ = cli_run("isolated", args.detector, 1, trials=n_long)
+        per_trial = (long_["wall_s"] - short["wall_s"]) / (n_long - n_short)
+        outside = short["wall_s"] - n_short * per_trial
+        repeats.append({"short_wall_s": short["wall_s"], "long_wall_s": long_["wall_s"], "per_trial_s": per_trial,
+                        "startup_s": outside})
+        print(f"outside start-up: {n_short} trials {short['wall_s']:.2f} s, {n_long} trials {long_['wall_s']:.2f} s: "
+              f"{per_trial:.3f} s per trial, start-up {outside:.2f} s")
+    mid = sorted(repeats, key=lambda r: r["startup_s"])[len(repeats) // 2]
+    outside = mid["startup_s"]
+    out["startup_outside"] = {**mid, "trials": [n_short, n_long], "repeats": repeats}
+    print(f"outside start-up, median of {len(repeats)}: {outside:.2f} s (goal <= 1.5 s)")
     pairs = []
     for k in range(args.pairs):  # back to back, so that both runs of a pair see the same machine
         # isolated_120: enough trials for --trials 40 (the shipped `isolated` protocol has 30)

@@ -629,10 +629,16 @@ def render_throughput(path: Path) -> str:
     so = t["startup_outside"]
     first = t["startup"]
     parts = first.get("startup_parts_s") or {}
+    reps = sorted(r["startup_s"] for r in so.get("repeats") or [])
+    spread = "" if len(reps) < 2 else (f" (median of {len(reps)} back-to-back repeats: "
+                                       + ", ".join(f"{x:.2f}" for x in reps) + " s)")
+    warm = parts.get("warm_up")
     lines.append(f"| start-up: {so['trials'][0]}-trial run minus {so['trials'][0]} trials at the per-trial time of "
-                 f"a {so['trials'][1]}-trial run, one worker | {so['startup_s']:.2f} s | <= 1.5 s | launch to the first "
-                 f"trial {first['startup_s']:.2f} s (worker process {parts.get('process_start', 0.0):.2f} s, environment "
-                 f"with its EGL context {parts.get('env', 0.0):.2f} s), then the first trial's imports |")
+                 f"a {so['trials'][1]}-trial run, one worker | {so['startup_s']:.2f} s{spread} | <= 1.5 s | launch to "
+                 f"the first trial {first['startup_s']:.2f} s (worker process {parts.get('process_start', 0.0):.2f} s, "
+                 f"environment with its EGL context {parts.get('env', 0.0):.2f} s"
+                 + (f", the detector's {warm:.2f} s warm-up beside it" if warm else "") + "), then the first trial's "
+                 "first-call costs |")
     pairs = sorted(t["isolated"]["pairs"], key=lambda q: q["speedup_1_to_2"])
     pair = pairs[len(pairs) // 2]  # the median pair
     slow = pair["2_workers"]["trial_wall_s"] / max(pair["1_worker"]["trial_wall_s"], 1e-9)
