@@ -228,3 +228,8 @@ def test_narrow_way_leaves_a_can_and_a_tilted_hand_alone():
     turned = narrow_way_grasps(g, _inp(), fitter, np.ones(2, dtype=bool), np.zeros(2, dtype=bool))
     assert not turned.any()
     np.testing.assert_array_equal(g, before)
+    # a can wider than the stroke every way, flagged too wide by the centring: turned all the same
+    # (no longer dropped; the table test and the collision check decide)
+    wide = JawFit(_can() * np.array([1.4, 1.4, 1.0]))
+    g = wide.fit(_top_down_grasp(0.0, width_m=0.1), clearance_m=FIT_CLEARANCE_M, center=True)
+    assert narrow_way_grasps(g, _inp(), wide, np.array([True]), np.array([True])).tolist() == [True]

@@ -408,9 +408,12 @@ def narrow_way_grasps(batch: np.ndarray, inp: DetectorInput, fitter, eligible: n
     ``eligible``, straight down (world approach within 1 degree of -z) and opened at least
     ``min_width_m`` (or ``too_wide``: their part overfills the stroke) are turned about the vertical
     to the in-plane angle whose points in reach span least (:func:`thin_part_grasps`) and fitted
-    again; a turned hand replaces its row where its opening is at least ``gain_m`` narrower (a
-    ``too_wide`` one wherever it fits the stroke). Returns the (n,) bool mask of replaced rows."""
-    from sbgrasp.grasp import MAX_WIDTH_M, WIDTH
+    again; a turned hand replaces its row where its opening is at least ``gain_m`` narrower. A
+    ``too_wide`` hand is always replaced by its turned one, even where the part overfills the
+    stroke every way (a can of 93 mm or more): it is then no longer dropped, and the table test and
+    the collision check decide (what was judged on the dev protocols; docs/guide/detectors.md).
+    Returns the (n,) bool mask of replaced rows."""
+    from sbgrasp.grasp import WIDTH
 
     out = np.zeros(len(batch), dtype=bool)
     if len(batch) == 0:
@@ -424,7 +427,7 @@ def narrow_way_grasps(batch: np.ndarray, inp: DetectorInput, fitter, eligible: n
     alt = thin_part_grasps(batch[idx], inp, fitter, clearance_m=clearance_m)
     alt = fitter.fit(alt, clearance_m=clearance_m, center=center)
     now = np.where(np.asarray(too_wide, bool)[idx], np.inf, batch[idx, WIDTH])
-    better = (alt[:, WIDTH] <= now - gain_m) & (alt[:, WIDTH] <= MAX_WIDTH_M)
+    better = alt[:, WIDTH] <= now - gain_m
     batch[idx[better]] = alt[better]
     out[idx[better]] = True
     return out
