@@ -379,3 +379,19 @@ def test_source_state_ignores_the_tables_an_experiment_run_renders(tmp_path):
         assert runner.source_state()["dirty"] is True
     finally:
         runner.__file__ = str(here)
+
+
+def test_a_failed_trial_is_reported_without_a_progress_bar(capsys, monkeypatch):
+    """Where no bar is shown (not a terminal, SBGRASP_PROGRESS unset) tqdm is not used, and a failed
+    trial still gets its one line; with progress off, nothing."""
+    from types import SimpleNamespace
+
+    from sbgrasp.trials.runner import _Progress
+
+    monkeypatch.delenv("SBGRASP_PROGRESS", raising=False)
+    progress = _Progress(3, 0, "isolated", enabled=True)
+    assert progress.bar is None
+    progress.error(SimpleNamespace(index=2), "Traceback ...\nValueError: bad grasp")
+    assert capsys.readouterr().out == "trial 2 failed: ValueError: bad grasp\n"
+    _Progress(3, 0, "isolated", enabled=False).error(SimpleNamespace(index=2), "x")
+    assert capsys.readouterr().out == ""
